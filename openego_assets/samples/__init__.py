@@ -1,0 +1,47 @@
+"""Sample writers: tiny faithful copies of each native format, generated from known ground truth.
+
+Each writer module exposes `write_samples(out_dir, seed=0, num_recordings=None) -> list[RecordingData]`,
+returning the camera-frame ground truth it encoded, so tests can compare a reader's output to it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+
+from openego_assets.recording import RecordingData
+
+WRITERS: dict[str, str] = {
+    "openego_release": "openego_assets.samples.openego_release:write_samples",
+    "egodex": "openego_assets.samples.egodex:write_samples",
+    "holoassist": "openego_assets.samples.holoassist:write_samples",
+    "hocap": "openego_assets.samples.hocap:write_samples",
+    "hot3d": "openego_assets.samples.hot3d:write_samples",
+    "hoi4d": "openego_assets.samples.hoi4d:write_samples",
+    "captaincook4d": "openego_assets.samples.captaincook4d:write_samples",
+}
+
+SampleWriter = Callable[..., list[RecordingData]]
+
+
+def get_writer(name: str) -> SampleWriter:
+    if name not in WRITERS:
+        raise KeyError(f"unknown sample writer {name!r}; known: {sorted(WRITERS)}")
+    module, fn = WRITERS[name].split(":")
+    return getattr(importlib.import_module(module), fn)
+
+
+def available_writers() -> list[str]:
+    out = []
+    for name in WRITERS:
+        try:
+            get_writer(name)
+        except (ImportError, AttributeError):
+            continue
+        out.append(name)
+    return out
+
+
+def write_samples(name: str, out_dir: str | Path, seed: int = 0, **kwargs) -> list[RecordingData]:
+    return get_writer(name)(Path(out_dir), seed=seed, **kwargs)

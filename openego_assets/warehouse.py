@@ -1,0 +1,250 @@
+"""The Parquet warehouse and its DuckDB catalog.
+
+Layout: <data-dir>/warehouse/<table>/source=<id>/part-<n>.parquet (hive partitions, one per
+source), <data-dir>/openego.duckdb holding one view per table (SQL in sql/). Every write goes to a
+temporary folder first and is swapped in by rename, so an interrupted run leaves the previous
+partition intact.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from openego_assets.recording import HandFrames
+from schemas.joints import NUM_JOINTS
+from schemas.tables import TABLES, UNPARTITIONED
+
+SQL_DIR = Path(__file__).resolve().parent.parent / "sql"
+HAND_FRAMES_ROW_GROUP = 16_384  # ~10 MB: a recording spans one or two row groups
+PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, write_statistics=True)
+
+
+def warehouse_dir(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "warehouse"
+
+
+def table_dir(data_dir: str | Path, table: str) -> Path:
+    if table not in TABLES:
+        raise KeyError(f"unknown table {table!r}")
+    return warehouse_dir(data_dir) / table
+
+
+def partition_dir(data_dir: str | Path, table: str, source: str) -> Path:
+    return table_dir(data_dir, table) / f"source={source}"
+
+
+def catalog_path(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "openego.duckdb"
+
+
+def _atomic_swap(tmp: Path, final: Path) -> None:
+    """Replace `final` (a folder, possibly absent) by `tmp` with renames only."""
+    old = final.with_name(f".old-{final.name}-{uuid.uuid4().hex[:8]}")
+    if final.exists():
+        os.rename(final, old)
+    os.rename(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+class PartitionWriter:
+    """Writes one table partition as numbered part files into a temp folder; `commit` swaps it in."""
+
+    def __init__(
+        self, data_dir: str | Path, table: str, source: str | None, *, row_group_size: int | None = None
+    ):
+        self.schema = TABLES[table]
+        if source is None and table not in UNPARTITIONED:
+            raise ValueError(f"table {table} is partitioned by source")
+        base = table_dir(data_dir, table)
+        self.final = base / f"source={source}" if source is not None else base
+        base.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = base.parent / f".tmp-{table}-{source}-{uuid.uuid4().hex[:8]}"
+        self.tmp.mkdir(parents=True)
+        self.row_group_size = row_group_size
+        self.parts = 0
+        self.rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        table = table.select(self.schema.names).cast(self.schema)
+        if table.num_rows == 0 and self.parts > 0:
+            return
+        path = self.tmp / f"part-{self.parts:05d}.parquet"
+        pq.write_table(table, path, row_group_size=self.row_group_size, **PARQUET_OPTIONS)
+        self.parts += 1
+        self.rows += table.num_rows
+
+    def commit(self) -> int:
+        if self.parts == 0:
+            self.write(self.schema.empty_table())
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_swap(self.tmp, self.final)
+        return self.rows
+
+    def abort(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+@contextmanager
+def partition_writer(
+    data_dir: str | Path, table: str, source: str | None, **kwargs
+) -> Iterator[PartitionWriter]:
+    """Context manager: commit on success, discard everything on error."""
+    w = PartitionWriter(data_dir, table, source, **kwargs)
+    try:
+        yield w
+    except BaseException:
+        w.abort()
+        raise
+    w.commit()
+
+
+def write_partition(
+    data_dir: str | Path, table: str, source: str | None, rows: pa.Table | Iterable[pa.Table]
+) -> int:
+    with partition_writer(data_dir, table, source) as w:
+        for t in [rows] if isinstance(rows, pa.Table) else rows:
+            w.write(t)
+    return w.rows
+
+
+def read_table(data_dir: str | Path, table: str, sources: Iterable[str] | None = None) -> pa.Table:
+    """Read a warehouse table (all partitions, or those of `sources`) with the canonical schema."""
+    base = table_dir(data_dir, table)
+    schema = TABLES[table]
+    if table in UNPARTITIONED:
+        files = sorted(base.glob("*.parquet"))
+        parts = [pq.read_table(f, schema=schema) for f in files]
+    else:
+        wanted = set(sources) if sources is not None else None
+        parts = []
+        for d in sorted(base.glob("source=*")):
+            src = d.name.split("=", 1)[1]
+            if wanted is not None and src not in wanted:
+                continue
+            parts += [pq.read_table(f, schema=schema) for f in sorted(d.glob("*.parquet"))]
+    return pa.concat_tables(parts) if parts else schema.empty_table()
+
+
+# --- hand frames <-> Arrow -------------------------------------------------------------------
+
+
+def _joints_array(j: np.ndarray) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(j, np.float32).reshape(-1), pa.float32())
+    return pa.FixedSizeListArray.from_arrays(pa.FixedSizeListArray.from_arrays(flat, 3), NUM_JOINTS)
+
+
+def _visible_array(v: np.ndarray) -> pa.FixedSizeListArray:
+    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(v, bool).reshape(-1)), NUM_JOINTS)
+
+
+def hand_frames_to_arrow(recording_id: str, frames: HandFrames) -> pa.Table:
+    n = len(frames)
+    ts = frames.source_ts_ns
+    return pa.Table.from_arrays(
+        [
+            pa.array(np.full(n, recording_id, object), pa.string()) if n else pa.array([], pa.string()),
+            pa.array(np.arange(n, dtype=np.int32)),
+            pa.array(np.asarray(frames.t_s, np.float64)),
+            pa.array(ts.astype(np.int64), pa.int64()) if ts is not None else pa.nulls(n, pa.int64()),
+            _joints_array(frames.left_joints),
+            _joints_array(frames.right_joints),
+            _visible_array(frames.left_visible),
+            _visible_array(frames.right_visible),
+        ],
+        schema=TABLES["hand_frames"],
+    )
+
+
+def _fixed_to_numpy(col: pa.ChunkedArray | pa.Array, shape: tuple[int, ...], dtype) -> np.ndarray:
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    vals = col
+    while (
+        pa.types.is_list(vals.type)
+        or pa.types.is_fixed_size_list(vals.type)
+        or pa.types.is_large_list(vals.type)
+    ):
+        vals = vals.flatten()
+    out = vals.to_numpy(zero_copy_only=False)
+    return np.asarray(out, dtype).reshape((len(col),) + shape)
+
+
+def hand_frames_from_arrow(table: pa.Table) -> HandFrames:
+    """Arrow rows of one recording (sorted by frame_index) -> HandFrames."""
+    ts = table.column("source_ts_ns")
+    return HandFrames(
+        t_s=table.column("t_s").to_numpy(),
+        left_joints=_fixed_to_numpy(table.column("left_joints"), (NUM_JOINTS, 3), np.float32),
+        right_joints=_fixed_to_numpy(table.column("right_joints"), (NUM_JOINTS, 3), np.float32),
+        left_visible=_fixed_to_numpy(table.column("left_visible"), (NUM_JOINTS,), bool),
+        right_visible=_fixed_to_numpy(table.column("right_visible"), (NUM_JOINTS,), bool),
+        source_ts_ns=None if ts.null_count == len(ts) else ts.to_numpy(zero_copy_only=False).astype(np.int64),
+    )
+
+
+# --- DuckDB catalog --------------------------------------------------------------------------
+
+
+def _empty_file(data_dir: str | Path, table: str) -> Path:
+    """An empty Parquet file with the table's columns, so a view exists before any data does."""
+    path = warehouse_dir(data_dir) / "_empty" / f"{table}.parquet"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        schema = TABLES[table]
+        if table not in UNPARTITIONED:
+            schema = (
+                schema.append(pa.field("source", pa.string())) if "source" not in schema.names else schema
+            )
+        tmp = path.with_suffix(".tmp")
+        pq.write_table(schema.empty_table(), tmp)
+        os.replace(tmp, path)
+    return path
+
+
+def view_source_sql(data_dir: str | Path, table: str) -> str:
+    """The FROM clause of a table's view: its Parquet files by absolute path, or an empty file."""
+    base = table_dir(data_dir, table).resolve()
+    if table in UNPARTITIONED:
+        has = any(base.glob("*.parquet"))
+        glob = f"{base}/*.parquet"
+        opts = ""
+    else:
+        has = any(base.glob("source=*/*.parquet"))
+        glob = f"{base}/source=*/*.parquet"
+        opts = ", hive_partitioning = true, hive_types = {'source': VARCHAR}"
+    if not has:
+        return f"read_parquet('{_empty_file(data_dir, table).resolve()}')"
+    if "source" in TABLES[table].names:
+        opts = ""  # the column is in the files; the folder name only mirrors it
+    return f"read_parquet('{glob}'{opts})"
+
+
+def refresh_catalog(data_dir: str | Path) -> Path:
+    """(Re)create <data-dir>/openego.duckdb with one view per table, by absolute paths."""
+    path = catalog_path(data_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    template = (SQL_DIR / "views.sql").read_text()
+    sql = template.format(**{t: view_source_sql(data_dir, t) for t in TABLES})
+    con = duckdb.connect(str(path))
+    try:
+        con.execute(sql)
+    finally:
+        con.close()
+    return path
+
+
+def connect(data_dir: str | Path, read_only: bool = True) -> duckdb.DuckDBPyConnection:
+    path = catalog_path(data_dir)
+    if not path.exists():
+        refresh_catalog(data_dir)
+    return duckdb.connect(str(path), read_only=read_only)
