@@ -1,0 +1,367 @@
+"""Ground truth for every sample writer: human hands whose motion follows the primitives.
+
+Hands are built by forward kinematics from anatomical bone lengths (schemas.joints), so bone
+lengths are constant over a recording. Each primitive moves its actor's hand(s) toward its
+object (reach, grasp, act, release); the other hand idles. Hands and objects live in a world
+frame far from the camera frame, and the camera moves (head motion), so a reader that forgets
+the extrinsics, or inverts them, is wrong by decimeters.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from openego_assets.licenses import license_id
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.samples.catalog import TASKS, VERBS
+from schemas.joints import NUM_JOINTS, REFERENCE_BONE_LENGTHS_M
+from schemas.records import Primitive, Recording
+from schemas.sources import Origin, recording_id
+
+# --- hand kinematics -------------------------------------------------------------------------
+
+_FINGER_LATERAL = {"index": -0.024, "middle": -0.003, "ring": 0.016, "little": 0.032}  # right hand, m
+_FINGER_SPREAD_DEG = {"index": -7.0, "middle": -1.0, "ring": 4.0, "little": 10.0}
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def hand_local_joints(grip: np.ndarray, scale: float = 1.0, side: str = "right") -> np.ndarray:
+    """(T, 21, 3) joints in the hand frame (x lateral, y out of the palm, z along the fingers).
+
+    `grip` (T,) in [0, 1]: 0 open flat hand, 1 closed grasp. The left hand is the mirror image.
+    """
+    g = np.asarray(grip, np.float64)[:, None]
+    t = g.shape[0]
+    out = np.zeros((t, NUM_JOINTS, 3))
+    L = {k: v * scale for k, v in REFERENCE_BONE_LENGTHS_M.items()}
+    # Thumb: from the wrist out to the CMC, then a chain that opposes toward the index as it closes.
+    cmc_dir = _normalize(np.array([-0.62, 0.22, 0.75]))
+    out[:, 1] = cmc_dir * L["thumb_cmc"]
+    base = np.broadcast_to(_normalize(np.array([-0.55, 0.15, 0.82])), (t, 3))
+    close = np.array([0.55, 0.45, 0.05])
+    prev = out[:, 1]
+    for k, name in enumerate(("thumb_mcp", "thumb_ip", "thumb_tip")):
+        d = _normalize(base + (0.15 + 0.6 * g) * (k + 1) / 3 * close)
+        prev = prev + d * L[name]
+        out[:, 2 + k] = prev
+    flex_max = np.deg2rad([65.0, 85.0, 55.0])
+    flex_rest = np.deg2rad([8.0, 12.0, 8.0])
+    for f, finger in enumerate(("index", "middle", "ring", "little")):
+        j0 = 5 + 4 * f
+        a = _FINGER_LATERAL[finger] * scale
+        lm = L[f"{finger}_mcp"]
+        out[:, j0] = np.array([a, 0.0, np.sqrt(lm**2 - a**2)])
+        spread = _rot_y(np.full(t, np.deg2rad(_FINGER_SPREAD_DEG[finger])) * (1 - 0.6 * g[:, 0]))
+        angle = np.zeros(t)
+        prev = out[:, j0]
+        for k, seg in enumerate(("pip", "dip", "tip")):
+            angle = angle + flex_rest[k] + flex_max[k] * g[:, 0]
+            d = np.einsum("tij,tj->ti", spread @ _rot_x(angle), np.array([0.0, 0.0, 1.0])[None].repeat(t, 0))
+            prev = prev + d * L[f"{finger}_{seg}"]
+            out[:, j0 + 1 + k] = prev
+    if side == "left":
+        out[..., 0] *= -1.0
+    return out
+
+
+def hand_orientation(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) hand-to-camera rotation: palm down toward the table, fingers away from the viewer."""
+    # At yaw = pitch = 0 the fingers point forward and a little up the image, the palm faces down.
+    z = _normalize(np.array([0.0, -0.35, 1.0]))
+    y = _normalize(np.array([0.0, 1.0, 0.35]))
+    x = np.cross(y, z)
+    r0 = np.stack([x, y, z], axis=1)
+    return r0[None] @ _rot_x(pitch) @ _rot_y(yaw)
+
+
+# --- trajectories ----------------------------------------------------------------------------
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+def _keyframe_track(times: list[float], values: list[np.ndarray], t: np.ndarray) -> np.ndarray:
+    """Piecewise minimum-jerk interpolation through (time, value) keyframes."""
+    order = np.argsort(times, kind="stable")
+    kt = np.asarray(times)[order]
+    kv = np.asarray(values, np.float64)[order]
+    idx = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, len(kt) - 1)
+    nxt = np.clip(idx + 1, 0, len(kt) - 1)
+    span = np.maximum(kt[nxt] - kt[idx], 1e-9)
+    s = _min_jerk(np.where(nxt > idx, (t - kt[idx]) / span, 0.0))
+    shape = (-1,) + (1,) * (kv.ndim - 1)
+    return kv[idx] + (kv[nxt] - kv[idx]) * s.reshape(shape)
+
+
+@dataclass
+class SceneObject:
+    name: str
+    position: np.ndarray  # (3,) world-at-t0 == camera frame at t0, meters
+
+
+def _rigid(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = rot
+    m[:3, 3] = trans
+    return m
+
+
+def _axis_angle(axis, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+# A fixed world frame far from the camera's: 1.6 m up, rotated, shifted (think ARKit/HoloLens world).
+WORLD_FROM_START = _rigid(_axis_angle([0.3, 1.0, 0.2], 2.1), np.array([1.2, 1.6, -0.8]))
+
+
+def default_intrinsics(width: int, height: int) -> np.ndarray:
+    f = 0.8 * width
+    return np.array([[f, 0.0, width / 2 - 0.5], [0.0, f, height / 2 - 0.5], [0.0, 0.0, 1.0]])
+
+
+def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pinhole projection of (..., 3) camera-frame points to (..., 2) pixels."""
+    z = points[..., 2:3]
+    return (points[..., :2] / z) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+
+
+def generate_recording(
+    source: str,
+    native_id: str,
+    *,
+    seed: int,
+    duration_s: float = 12.0,
+    fps: float = 30.0,
+    width: int = 320,
+    height: int = 240,
+    task: str | None = None,
+    num_primitives: int | None = None,
+    absent_hand: str | None = None,
+    occlusions: bool = True,
+    camera_motion: bool = True,
+    origin: str = Origin.RELEASE,
+) -> RecordingData:
+    """Camera-frame ground truth of one recording, its primitives, and the world/camera poses.
+
+    extras: `camera_to_world` (T,4,4), `left_joints_full`/`right_joints_full` (T,21,3, no NaN),
+    `objects` {name: (T,3) camera frame}, `grip` {hand: (T,)}, `K` (3,3).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(duration_s * fps))
+    t = np.arange(n) / fps
+    K = default_intrinsics(width, height)
+    task = task or list(TASKS)[rng.integers(len(TASKS))]
+    names = list(TASKS[task])
+    # Objects on a table ~0.45 m in front of and below the eye, left to right.
+    xs = np.linspace(-0.16, 0.16, len(names)) + rng.normal(0, 0.015, len(names))
+    rng.shuffle(xs)
+    objects = {
+        nm: SceneObject(nm, np.array([x, 0.09 + rng.normal(0, 0.01), 0.52 + rng.normal(0, 0.03)]))
+        for nm, x in zip(names, xs, strict=True)
+    }
+    scale = float(rng.uniform(0.92, 1.08))
+    rest = {
+        "left": np.array([-0.12, 0.10, 0.42]) + rng.normal(0, 0.01, 3),
+        "right": np.array([0.12, 0.10, 0.42]) + rng.normal(0, 0.01, 3),
+    }
+
+    k = num_primitives or int(rng.integers(2, 9))
+    k = int(np.clip(k, 1, max(1, int(duration_s // 1.2))))
+    slot = duration_s / k
+    keys: dict[str, dict[str, list]] = {
+        h: {"t": [0.0], "p": [rest[h]], "g": [0.15]} for h in ("left", "right")
+    }
+    obj_keys: dict[str, dict[str, list]] = {nm: {"t": [0.0], "p": [o.position]} for nm, o in objects.items()}
+    look = {"t": [0.0], "yaw": [0.0]}
+    primitives: list[Primitive] = []
+    rid = recording_id(source, native_id)
+    actors_p = np.array([0.35, 0.35, 0.2, 0.1])
+    if absent_hand is not None:
+        actors_p = np.array([0.0, 1.0, 0.0, 0.0]) if absent_hand == "left" else np.array([1.0, 0.0, 0.0, 0.0])
+    for i in range(k):
+        t0 = i * slot + rng.uniform(0.1, 0.3) * slot
+        t1 = min(t0 + rng.uniform(0.55, 0.7) * slot, duration_s - 1.0 / fps)
+        actor = ["left_hand", "right_hand", "both_hands", "person"][rng.choice(4, p=actors_p)]
+        obj = names[rng.integers(len(names))]
+        pos = _keyframe_track(obj_keys[obj]["t"], obj_keys[obj]["p"], np.array([t0]))[0]
+        if actor == "person":
+            verb = "look"
+            yaw = float(np.clip(-np.arctan2(pos[0], pos[2]), -0.3, 0.3))
+            look["t"] += [t0, t0 + 0.4 * (t1 - t0), t1]
+            look["yaw"] += [0.0, yaw, 0.0]
+        else:
+            hands = ["left", "right"] if actor == "both_hands" else [actor.split("_")[0]]
+            verb = "lift" if actor == "both_hands" else ["pick_up", "place", "push", "grasp"][rng.integers(4)]
+            if actor == "both_hands":
+                moved = pos + np.array([0.0, -0.08, 0.0])
+            elif verb == "push":
+                moved = pos + np.array([0.09 if hands[0] == "right" else -0.09, 0.0, 0.02])
+            elif verb == "place":
+                moved = np.array(
+                    [np.clip(pos[0] + rng.uniform(-0.08, 0.08), -0.2, 0.2), pos[1], pos[2] - 0.05]
+                )
+            elif verb == "pick_up":
+                moved = pos + np.array([0.0, -0.1, -0.04])
+            else:
+                moved = pos + np.array([0.0, -0.03, 0.0])
+            ta, tg, tm, tr = (t0 + f * (t1 - t0) for f in (0.35, 0.5, 0.85, 1.0))
+            for h in hands:
+                lateral = 0.0 if len(hands) == 1 else (-0.07 if h == "left" else 0.07)
+                off = np.array([lateral, -0.035, -0.085 * scale])  # wrist behind and above the grasp point
+                keys[h]["t"] += [t0, ta, tg, tm, tr]
+                keys[h]["p"] += [
+                    keys[h]["p"][-1],
+                    pos + off,
+                    pos + off,
+                    moved + off,
+                    moved + off + np.array([0, -0.01, -0.02]),
+                ]
+                keys[h]["g"] += [0.15, 0.3, 0.85, 0.85, 0.2]
+            obj_keys[obj]["t"] += [tg, tm]
+            obj_keys[obj]["p"] += [pos, moved]
+            # Drift back toward rest before the next primitive.
+            for h in hands:
+                back = min(t1 + 0.3 * slot, duration_s)
+                keys[h]["t"].append(back)
+                keys[h]["p"].append(0.5 * (keys[h]["p"][-1] + rest[h]))
+                keys[h]["g"].append(0.15)
+        hand_word = {"left_hand": "left hand", "right_hand": "right hand", "both_hands": "both hands"}.get(
+            actor, "person"
+        )
+        primitives.append(
+            Primitive(
+                primitive_id=f"{rid}#{i}",
+                recording_id=rid,
+                t_start=round(float(t0), 4),
+                t_end=round(float(t1), 4),
+                actor=actor,
+                objects=[obj],
+                label=VERBS[verb].format(hand=hand_word, obj=obj),
+                origin=origin,
+            )
+        )
+
+    full: dict[str, np.ndarray] = {}
+    grips: dict[str, np.ndarray] = {}
+    for h in ("left", "right"):
+        wrist = _keyframe_track(keys[h]["t"], keys[h]["p"], t)
+        wrist = wrist + 0.004 * np.sin(
+            2 * np.pi * (t[:, None] * rng.uniform(0.2, 0.5, 3) + rng.uniform(0, 1, 3))
+        )
+        grip = _keyframe_track(keys[h]["t"], keys[h]["g"], t)
+        # Fingers point toward where the wrist is heading (yaw), tilt a little with the grip.
+        yaw = np.clip(np.arctan2(wrist[:, 0] - rest[h][0] * 0.4, wrist[:, 2] + 0.1) * 0.6, -0.6, 0.6)
+        pitch = 0.15 * grip - 0.05
+        local = hand_local_joints(grip, scale, h)
+        rot = hand_orientation(yaw, pitch)
+        full[h] = (np.einsum("tij,tkj->tki", rot, local) + wrist[:, None, :]).astype(np.float64)
+        grips[h] = grip
+
+    # Camera (head) motion: camera at t relative to its start pose, then the fixed world offset.
+    if camera_motion:
+        yaw_track = _keyframe_track(look["t"], look["yaw"], t)
+        wobble = 0.03 * np.sin(2 * np.pi * 0.15 * t + rng.uniform(0, 6.28))
+        start_from_cam = np.stack(
+            [
+                _rigid(
+                    _rot_y(np.array(-yw)) @ _rot_x(np.array(wb)),
+                    np.array([0.02 * np.sin(0.7 * ti), 0.01 * np.sin(1.1 * ti), 0.015 * np.sin(0.5 * ti)]),
+                )
+                for yw, wb, ti in zip(yaw_track, wobble, t, strict=True)
+            ]
+        )
+    else:
+        start_from_cam = np.repeat(np.eye(4)[None], n, axis=0)
+    cam_from_start = np.linalg.inv(start_from_cam)
+
+    def to_cam(p_start: np.ndarray) -> np.ndarray:
+        """(T, ..., 3) points in the start frame -> camera frame of each frame."""
+        r, tr = cam_from_start[:, :3, :3], cam_from_start[:, :3, 3]
+        shp = p_start.shape
+        flat = p_start.reshape(n, -1, 3)
+        return (np.einsum("tij,tkj->tki", r, flat) + tr[:, None, :]).reshape(shp)
+
+    cam_full = {h: to_cam(full[h]) for h in full}
+    obj_tracks = {nm: to_cam(_keyframe_track(v["t"], v["p"], t)) for nm, v in obj_keys.items()}
+
+    visible: dict[str, np.ndarray] = {}
+    for h in ("left", "right"):
+        uv = project(cam_full[h], K)
+        vis = (
+            (cam_full[h][..., 2] > 0.05)
+            & (uv[..., 0] >= 0)
+            & (uv[..., 0] < width)
+            & (uv[..., 1] >= 0)
+            & (uv[..., 1] < height)
+        )
+        if occlusions:
+            for _ in range(int(rng.integers(0, 3))):  # whole-hand dropouts (tracking lost)
+                s = int(rng.integers(0, max(1, n - 20)))
+                vis[s : s + int(rng.integers(4, 16))] = False
+            for _ in range(int(rng.integers(0, 3))):  # one finger hidden behind an object
+                s = int(rng.integers(0, max(1, n - 30)))
+                f = int(rng.integers(0, 5))
+                vis[s : s + int(rng.integers(8, 30)), 1 + 4 * f + 2 : 1 + 4 * f + 4] = False
+        if absent_hand == h:
+            vis[:] = False
+        visible[h] = vis
+
+    def masked(h: str) -> np.ndarray:
+        j = cam_full[h].astype(np.float32).copy()
+        j[~visible[h]] = np.nan
+        return j
+
+    frames = HandFrames(
+        t_s=t.astype(np.float64),
+        left_joints=masked("left"),
+        right_joints=masked("right"),
+        left_visible=visible["left"],
+        right_visible=visible["right"],
+    )
+    rec = Recording(
+        recording_id=rid,
+        source=source,
+        native_id=native_id,
+        task=task,
+        subject=f"subject_{int(rng.integers(1, 6))}",
+        environment=f"env_{int(rng.integers(1, 4))}",
+        fps=fps,
+        num_frames=n,
+        duration_s=n / fps,
+        width=width,
+        height=height,
+        intrinsics=[float(v) for v in K.reshape(-1)],
+        camera_model=json.dumps({"model": "pinhole"}),
+        license_id=license_id(source),
+    )
+    extras = {
+        "camera_to_world": WORLD_FROM_START[None] @ start_from_cam,
+        "left_joints_full": cam_full["left"].astype(np.float32),
+        "right_joints_full": cam_full["right"].astype(np.float32),
+        "objects": obj_tracks,
+        "grip": grips,
+        "K": K,
+    }
+    return RecordingData(recording=rec, frames=frames, primitives=primitives, extras=extras)
