@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -94,6 +95,9 @@ class SourceRoot(_Record):
 
     reader: str
     root: str
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="reader settings, e.g. a confidence threshold"
+    )
 
 
 class PlatformConfig(_Record):
@@ -103,4 +107,6 @@ class PlatformConfig(_Record):
     sources: dict[str, list[SourceRoot]] = Field(default_factory=dict)
     split_seed: int = 0
     heldout_fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
-    egodex_confidence_threshold: float = 0.5
+    mano_model_dir: str | None = Field(
+        default=None, description="folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (never shipped)"
+    )

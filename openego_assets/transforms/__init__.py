@@ -1,0 +1,1 @@
+"""Plain-numpy transforms shared by the source readers (no Dagster, no I/O)."""
