@@ -1,0 +1,58 @@
+"""Dagster resources: where the warehouse is and where each source is read from."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import yaml
+from dagster import ConfigurableResource
+
+from schemas.records import PlatformConfig, SourceRoot
+
+ENV_DATA_DIR = "OPENEGO_DATA_DIR"
+ENV_CONFIG = "OPENEGO_CONFIG"  # path to a YAML file shaped like PlatformConfig
+
+
+def load_platform_config(path: str | Path | None = None, data_dir: str | None = None) -> PlatformConfig:
+    """PlatformConfig from a YAML file (or $OPENEGO_CONFIG), with $OPENEGO_DATA_DIR/data_dir overriding."""
+    path = path or os.environ.get(ENV_CONFIG)
+    raw: dict = {}
+    if path:
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: OpenEgo config file does not exist")
+        raw = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(raw, dict):
+            raise ValueError(f"{p}: expected a mapping at the top level")
+    cfg = PlatformConfig.model_validate(raw)
+    data_dir = data_dir or os.environ.get(ENV_DATA_DIR)
+    if data_dir:
+        cfg = cfg.model_copy(update={"data_dir": data_dir})
+    return cfg
+
+
+class OpenEgoResource(ConfigurableResource):
+    """The platform's configuration as a resource.
+
+    `config_path` points to a YAML PlatformConfig; `data_dir` and `sources_json` (a JSON
+    {source: [{reader, root, options}]}) override it, so the CLI can run one-off ingests
+    through the same assets.
+    """
+
+    config_path: str | None = None
+    data_dir: str | None = None
+    sources_json: str | None = None
+
+    def platform_config(self) -> PlatformConfig:
+        cfg = load_platform_config(self.config_path, self.data_dir)
+        if self.sources_json:
+            raw = json.loads(self.sources_json)
+            srcs = {k: [SourceRoot.model_validate(r) for r in v] for k, v in raw.items()}
+            cfg = cfg.model_copy(update={"sources": srcs})
+        return cfg
+
+    @property
+    def data_path(self) -> Path:
+        return Path(self.platform_config().data_dir)
