@@ -13,11 +13,25 @@ from schemas.records import PlatformConfig, SourceRoot
 
 ENV_DATA_DIR = "OPENEGO_DATA_DIR"
 ENV_CONFIG = "OPENEGO_CONFIG"  # path to a YAML file shaped like PlatformConfig
+CONFIG_FILE = "openego.yaml"  # the config kept beside a data dir's warehouse
+
+
+def save_platform_config(cfg: PlatformConfig, path: str | Path) -> Path:
+    """Write the config as YAML (temp file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(json.loads(cfg.model_dump_json()), sort_keys=False))
+    os.replace(tmp, path)
+    return path
 
 
 def load_platform_config(path: str | Path | None = None, data_dir: str | None = None) -> PlatformConfig:
     """PlatformConfig from a YAML file (or $OPENEGO_CONFIG), with $OPENEGO_DATA_DIR/data_dir overriding."""
     path = path or os.environ.get(ENV_CONFIG)
+    data_dir = data_dir or os.environ.get(ENV_DATA_DIR)
+    if not path and data_dir and (Path(data_dir) / CONFIG_FILE).exists():
+        path = Path(data_dir) / CONFIG_FILE  # written by `openego demo` / `openego ingest`
     raw: dict = {}
     if path:
         p = Path(path)
@@ -27,7 +41,6 @@ def load_platform_config(path: str | Path | None = None, data_dir: str | None = 
         if not isinstance(raw, dict):
             raise ValueError(f"{p}: expected a mapping at the top level")
     cfg = PlatformConfig.model_validate(raw)
-    data_dir = data_dir or os.environ.get(ENV_DATA_DIR)
     if data_dir:
         cfg = cfg.model_copy(update={"data_dir": data_dir})
     return cfg

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -107,6 +107,7 @@ class PlatformConfig(_Record):
     sources: dict[str, list[SourceRoot]] = Field(default_factory=dict)
     split_seed: int = 0
     heldout_fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
+    split_by: Literal["recording", "subject", "environment"] = "recording"
     mano_model_dir: str | None = Field(
         default=None, description="folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (never shipped)"
     )

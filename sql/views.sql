@@ -1,4 +1,4 @@
--- One view per warehouse table. {name} is replaced by the table's read_parquet(...) call
+-- One view per warehouse table. Each table placeholder is replaced by the table's read_parquet(...) call
 -- with absolute paths, so the catalog answers from any working directory.
 -- Joints are stored as Parquet lists; the views cast them to fixed-size arrays.
 
