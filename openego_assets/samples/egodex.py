@@ -1,0 +1,291 @@
+"""Tiny faithful EgoDex episodes (`<split>/<task>/<n>.hdf5` + `.mp4`) from known camera-frame truth.
+
+The encoding is the exact inverse of sources/egodex.py: camera-frame joints go to the world with
+T_world_camera (extras["camera_to_world"]), the 21 MANO joints become `transforms/<side>Hand`,
+`<side>Thumb*`, `<side><F>Finger{Knuckle,IntermediateBase,IntermediateTip,Tip}`; the metacarpals,
+arm and body joints get their own, clearly different, positions so a reader that picks the wrong
+one is caught. Awkward cases real files have: a file without a `confidences` group, low/zero
+confidences, an absent hand, NaN transform rows, bytes-typed attributes, a missing mp4, and an
+OpenEgo-release annotation JSON for one episode.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.render import render_recording_video
+from openego_assets.sources.egodex import (
+    ANNOTATIONS_DIR,
+    ARKIT_TO_OPENCV,
+    FPS,
+    SOURCE,
+    all_joint_names,
+    mano21_joint_names,
+)
+from openego_assets.transforms.actors import infer_actor
+from schemas.records import Primitive
+from schemas.sources import Origin, recording_id
+
+WIDTH, HEIGHT = 384, 216  # a tiny 16:9 stand-in for 1920x1080
+FOCAL = 736.6339 * WIDTH / 1920  # EgoDex's fixed focal length, scaled
+
+# (split, task folder, episode, catalog task, variant)
+_EPISODES = [
+    ("test", "basic_pick_place", 0, "tidy the desk", "reversible_bytes"),
+    ("part1", "basic_pick_place", 1, "pack a box", "no_confidences"),
+    ("part1", "add_remove_lid", 0, "make coffee", "absent_left_nan_rows"),
+]
+
+
+def egodex_intrinsics() -> np.ndarray:
+    """EgoDex's K layout (principal point at the exact image centre), for the tiny resolution."""
+    return np.array([[FOCAL, 0.0, WIDTH / 2], [0.0, FOCAL, HEIGHT / 2], [0.0, 0.0, 1.0]])
+
+
+def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def _extra_joints_cam(full: np.ndarray, side: str) -> dict[str, np.ndarray]:
+    """Camera-frame positions (T,3) of one side's non-MANO joints, built from its MANO-21 joints."""
+    wrist, mid_mcp = full[:, 0], full[:, 9]
+    along = mid_mcp - wrist
+    along = along / np.linalg.norm(along, axis=-1, keepdims=True)
+    out = {}
+    for f, finger in enumerate(("Index", "Middle", "Ring", "Little")):
+        knuckle = full[:, 5 + 4 * f]
+        # Metacarpal joint: near the wrist on the way to the knuckle (~a quarter of the way).
+        out[f"{side}{finger}FingerMetacarpal"] = wrist + 0.28 * (knuckle - wrist)
+    out[f"{side}Forearm"] = wrist - 0.12 * along
+    out[f"{side}Arm"] = wrist - 0.26 * along + np.array([0.0, 0.05, 0.0])  # the elbow region
+    out[f"{side}Shoulder"] = wrist - 0.50 * along + np.array([0.0, 0.15, -0.1])
+    return out
+
+
+def _body_cam(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Body joints below and behind the camera (T,3)."""
+    names = ["hip"] + [f"spine{i}" for i in range(1, 8)] + [f"neck{i}" for i in range(1, 5)]
+    base = np.array([0.0, 0.75, -0.1])
+    return {
+        nm: np.broadcast_to(base - np.array([0.0, 0.06 * k, 0.0]) + rng.normal(0, 0.005, 3), (n, 3)).copy()
+        for k, nm in enumerate(names)
+    }
+
+
+def _poses(camera_to_world: np.ndarray, p_cam: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """(T,4,4) world poses of a joint at camera-frame p_cam (T,3) with a camera-relative rotation."""
+    n = p_cam.shape[0]
+    m = np.zeros((n, 4, 4))
+    m[:, :3, :3] = camera_to_world[:, :3, :3] @ rot
+    m[:, :3, 3] = np.einsum("nij,nj->ni", camera_to_world[:, :3, :3], p_cam) + camera_to_world[:, :3, 3]
+    m[:, 3, 3] = 1.0
+    return m
+
+
+def _description(truth: RecordingData) -> tuple[str, str]:
+    objs = [o for p in truth.primitives for o in p.objects] or ["object"]
+    first, last = objs[0], objs[-1]
+    return (
+        f"Pick up the {first} from the table and put it in front of you.",
+        f"Put the {last} back where it was on the table.",
+    )
+
+
+def _write_hdf5(
+    path: Path,
+    truth: RecordingData,
+    variant: str,
+    rng: np.random.Generator,
+    camera_axes: str,
+) -> None:
+    ex = truth.extras
+    c2w = np.asarray(ex["camera_to_world"], np.float64)
+    n = c2w.shape[0]
+    stored_cam = c2w.copy()
+    if camera_axes == "arkit":
+        stored_cam[:, :3, :3] = stored_cam[:, :3, :3] @ ARKIT_TO_OPENCV
+    cam_points: dict[str, np.ndarray] = {}
+    visible: dict[str, np.ndarray] = {}
+    for side in ("left", "right"):
+        full = np.asarray(ex[f"{side}_joints_full"], np.float64)
+        for k, nm in enumerate(mano21_joint_names(side)):
+            cam_points[nm] = full[:, k]
+            visible[nm] = truth.frames.visible(side)[:, k]
+        cam_points.update(_extra_joints_cam(full, side))
+    cam_points.update(_body_cam(n, rng))
+    nan_rows: dict[str, np.ndarray] = {}
+    if variant == "absent_left_nan_rows":
+        # Tracking lost: whole-hand dropout frames of the right hand are NaN rows.
+        lost = ~truth.frames.right_visible.any(axis=1)
+        for nm in mano21_joint_names("right"):
+            nan_rows[nm] = lost
+
+    tmp = path.with_name(path.name + ".tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(tmp, "w") as f:
+        f.create_dataset("camera/intrinsic", data=np.asarray(ex["K"], np.float32))
+        tf = f.create_group("transforms")
+        tf.create_dataset("camera", data=stored_cam.astype(np.float32))
+        conf_group = None if variant == "no_confidences" else f.create_group("confidences")
+        for nm in all_joint_names():
+            rot = _rotation_about(rng.normal(size=3), float(rng.uniform(0, np.pi)))
+            m = _poses(c2w, cam_points[nm], rot)
+            if nm in nan_rows:
+                m[nan_rows[nm]] = np.nan
+            tf.create_dataset(nm, data=m.astype(np.float32))
+            if conf_group is None:
+                continue
+            if nm in visible:
+                vis = visible[nm]
+                c = np.where(vis, rng.uniform(0.55, 1.0, n), rng.uniform(0.0, 0.45, n))
+                c[~vis & (rng.random(n) < 0.3)] = 0.0
+            else:
+                c = rng.uniform(0.3, 1.0, n)
+            conf_group.create_dataset(nm, data=c.astype(np.float32))
+        d1, d2 = _description(truth)
+        objects = sorted({o for p in truth.primitives for o in p.objects})
+        if variant == "reversible_bytes":
+            # Fixed-length byte strings, as some files store them; which=2 picks description 2.
+            f.attrs["llm_type"] = np.bytes_(b"reversible")
+            f.attrs["llm_description"] = np.bytes_(d1.encode())
+            f.attrs["llm_description2"] = np.bytes_(d2.encode())
+            f.attrs["which_llm_description"] = np.bytes_(b"2")
+            f.attrs["environment"] = np.bytes_(b"office_desk")
+            f.attrs["object"] = np.bytes_(", ".join(objects).encode())
+        else:
+            f.attrs["llm_type"] = "irreversible"
+            f.attrs["llm_description"] = d1
+            f.attrs["which_llm_description"] = "1"
+            f.attrs["task"] = path.parent.name
+            f.attrs["session_name"] = f"session_{rng.integers(100)}"
+            if variant == "no_confidences":
+                f.attrs["environment"] = "kitchen_counter"
+    tmp.replace(path)
+
+
+def write_samples(
+    out_dir: Path,
+    seed: int = 0,
+    num_recordings: int | None = None,
+    duration_s: float = 3.0,
+    render_video: bool = True,
+    camera_axes: str = "opencv",
+    **kw,
+) -> list[RecordingData]:
+    """Write EgoDex episodes under out_dir; return what EgoDexReader(camera_axes=...) must read.
+
+    `camera_axes` "arkit" stores the camera pose with ARKit axes (y up, z backward).
+    """
+    out_dir = Path(out_dir)
+    count = len(_EPISODES) if num_recordings is None else int(num_recordings)
+    out: list[RecordingData] = []
+    for i in range(count):
+        split, folder, ep, task, variant = _EPISODES[i % len(_EPISODES)]
+        ep += len(_EPISODES) * (i // len(_EPISODES))
+        native_id = f"{split}/{folder}/{ep}"
+        rid = recording_id(SOURCE, native_id)
+        rng = np.random.default_rng([seed, i, 7])
+        truth = generate_recording(
+            SOURCE,
+            native_id,
+            seed=int(rng.integers(1 << 31)),
+            duration_s=duration_s,
+            fps=FPS,
+            width=WIDTH,
+            height=HEIGHT,
+            task=task,
+            num_primitives=2,
+            absent_hand="left" if variant == "absent_left_nan_rows" else None,
+            origin=Origin.RELEASE,
+        )
+        K = egodex_intrinsics()
+        truth.extras["K"] = K
+        h5 = out_dir / split / folder / f"{ep}.hdf5"
+        _write_hdf5(h5, truth, variant, rng, camera_axes)
+
+        frames = truth.frames
+        if variant == "no_confidences":
+            # Without confidences every (finite) joint is visible: the truth is the full hand.
+            ones = np.ones_like(frames.left_visible)
+            frames = HandFrames(
+                frames.t_s,
+                truth.extras["left_joints_full"].copy(),
+                truth.extras["right_joints_full"].copy(),
+                ones,
+                ones.copy(),
+            )
+            truth.frames = frames
+
+        mp4 = None
+        if render_video and variant != "absent_left_nan_rows":  # one episode has no mp4
+            mp4 = render_recording_video(truth, h5.with_suffix(".mp4"))
+
+        d1, d2 = _description(truth)
+        objects = sorted({o for p in truth.primitives for o in p.objects})
+        rec = truth.recording.model_copy(
+            update={
+                "task": folder,
+                "subject": None,
+                "environment": {"reversible_bytes": "office_desk", "no_confidences": "kitchen_counter"}.get(
+                    variant
+                ),
+                "width": WIDTH,
+                "height": HEIGHT,
+                "intrinsics": [float(np.float32(v)) for v in K.reshape(-1)],
+                "video_uri": str(mp4) if mp4 else None,
+                "raw_uri": str(h5),
+            }
+        )
+        native = Primitive(
+            primitive_id=f"{rid}#description",
+            recording_id=rid,
+            t_start=0.0,
+            t_end=rec.duration_s,
+            actor=infer_actor(frames, 0.0, rec.duration_s),
+            objects=objects if variant == "reversible_bytes" else [],
+            label=d2 if variant == "reversible_bytes" else d1,
+            origin=Origin.NATIVE.value,
+        )
+        primitives = [native]
+        if variant == "reversible_bytes":
+            release = []
+            actions = []
+            for k, p in enumerate(truth.primitives):
+                actors = ["left_hand", "right_hand"] if p.actor == "both_hands" else [p.actor]
+                actions.append(
+                    {
+                        "start_timestamp": p.t_start,
+                        "end_timestamp": p.t_end,
+                        "objects": p.objects,
+                        "actors": actors,
+                        "label": p.label,
+                    }
+                )
+                release.append(p.model_copy(update={"primitive_id": f"{rid}#release{k}"}))
+            ann = out_dir / ANNOTATIONS_DIR / split / folder / f"{ep}.json"
+            ann.parent.mkdir(parents=True, exist_ok=True)
+            doc = {
+                "task": task,
+                "actions": actions,
+                "video_info": {
+                    "num_frames": rec.num_frames,
+                    "fps": FPS,
+                    "width": WIDTH,
+                    "height": HEIGHT,
+                    "duration": rec.duration_s,
+                },
+            }
+            tmp = ann.with_name(ann.name + ".tmp")
+            tmp.write_text(json.dumps(doc, indent=2))
+            tmp.replace(ann)
+            primitives += release
+        out.append(RecordingData(rec, frames, primitives, extras=truth.extras | {"variant": variant}))
+    return out

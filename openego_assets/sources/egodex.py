@@ -1,0 +1,341 @@
+"""EgoDex (Apple, 2025) native reader: `<split>/<task>/<n>.hdf5` (+ `<n>.mp4`).
+
+Every `transforms/<joint>` is the joint's pose in the ARKit world frame (T_world_joint) and
+`transforms/camera` is the camera pose T_world_camera; a joint in the camera frame is
+inv(T_world_camera) @ T_world_joint, per frame. MANO-21 takes 21 of the 25 joints per hand: the
+wrist is `<side>Hand` (never `<side>Arm`) and the four finger metacarpals are dropped.
+Facts and doubts: docs/sources/egodex.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import h5py
+import numpy as np
+
+from openego_assets.errors import ReaderError
+from openego_assets.licenses import license_id
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.sources.base import RecordingRef
+from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.hand_units import check_meters
+from schemas.joints import NUM_JOINTS
+from schemas.records import Primitive, Recording
+from schemas.sources import ACTORS, Actor, Origin, Source, recording_id
+
+SOURCE = Source.EGODEX.value
+FPS = 30.0  # HDF5 row i is MP4 frame i; the files carry no timestamps
+ANNOTATIONS_DIR = "annotations"  # the OpenEgo release's EgoDex annotations, not native
+
+_FINGERS = ("Index", "Middle", "Ring", "Little")
+_SEGMENTS = ("Knuckle", "IntermediateBase", "IntermediateTip", "Tip")
+
+
+def mano21_joint_names(side: str) -> list[str]:
+    """EgoDex transform names of one side's MANO-21 joints, in canonical order."""
+    thumb = [f"{side}Thumb{s}" for s in _SEGMENTS]  # Knuckle=CMC, IntermediateBase=MCP, ...Tip=IP
+    fingers = [f"{side}{f}Finger{s}" for f in _FINGERS for s in _SEGMENTS]  # Knuckle=MCP .. Tip
+    return [f"{side}Hand", *thumb, *fingers]
+
+
+def all_joint_names() -> list[str]:
+    """All 68 EgoDex skeleton transforms (without `camera`)."""
+    names: list[str] = []
+    for side in ("left", "right"):
+        names += [f"{side}Shoulder", f"{side}Arm", f"{side}Forearm"]
+        names += mano21_joint_names(side)
+        names += [f"{side}{f}FingerMetacarpal" for f in _FINGERS]
+    names += ["hip"] + [f"spine{i}" for i in range(1, 8)] + [f"neck{i}" for i in range(1, 5)]
+    return names
+
+
+LEFT_JOINTS = mano21_joint_names("left")
+RIGHT_JOINTS = mano21_joint_names("right")
+HAND_JOINTS = LEFT_JOINTS + RIGHT_JOINTS
+
+# ARKit cameras look down -z with y up; OpenCV looks down +z with y down.
+ARKIT_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
+
+
+def decode_attr(value: Any) -> Any:
+    """HDF5 string attributes come back as str, bytes or numpy scalars/arrays of them."""
+    if isinstance(value, np.ndarray):
+        if value.shape == ():
+            return decode_attr(value[()])
+        return [decode_attr(v) for v in value.tolist()]
+    if isinstance(value, bytes | np.bytes_):
+        return bytes(value).decode("utf-8", errors="replace")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def select_description(attrs: dict[str, Any]) -> str | None:
+    """The episode description by the official rule (ml-egodex simple_dataset.py)."""
+    d1 = attrs.get("llm_description") or None
+    d2 = attrs.get("llm_description2") or None
+    if str(attrs.get("llm_type", "")).strip() == "reversible":
+        which = str(attrs.get("which_llm_description", "1")).strip()
+        chosen, other = (d1, d2) if which == "1" else (d2, d1)
+        return chosen or other
+    return d1 or d2
+
+
+def release_actor(actors: Any, file: Path) -> str:
+    """The OpenEgo release's `actors` list -> one canonical actor."""
+    if isinstance(actors, str):
+        actors = [actors]
+    if not isinstance(actors, list) or not actors or not all(a in ACTORS for a in actors):
+        raise ReaderError(file, f"actors {actors!r} is not a non-empty list of {ACTORS}")
+    found = set(actors)
+    if Actor.BOTH_HANDS in found or {Actor.LEFT_HAND, Actor.RIGHT_HAND} <= found:
+        return Actor.BOTH_HANDS.value
+    if len(found) == 1:
+        return actors[0]
+    hands = found - {Actor.PERSON}
+    return hands.pop() if len(hands) == 1 else Actor.PERSON.value
+
+
+def read_release_annotation(path: Path, rid: str) -> tuple[str | None, list[Primitive]]:
+    """(task, primitives) of an OpenEgo release annotation JSON (task, actions[...])."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ReaderError(path, f"not a readable JSON annotation: {e}") from e
+    if not isinstance(doc, dict) or not isinstance(doc.get("actions", []), list):
+        raise ReaderError(path, "expected an object with an `actions` list")
+    out = []
+    for i, a in enumerate(doc.get("actions", [])):
+        try:
+            t0, t1 = float(a["start_timestamp"]), float(a["end_timestamp"])
+            label = str(a["label"])
+            objects = [str(o) for o in a.get("objects", [])]
+            actors = a["actors"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ReaderError(path, f"action {i} lacks start/end_timestamp, label or actors: {e!r}") from e
+        if not (np.isfinite(t0) and np.isfinite(t1)) or t1 < t0:
+            raise ReaderError(path, f"action {i} has start {t0} after end {t1}")
+        out.append(
+            Primitive(
+                primitive_id=f"{rid}#release{i}",
+                recording_id=rid,
+                t_start=t0,
+                t_end=t1,
+                actor=release_actor(actors, path),
+                objects=objects,
+                label=label,
+                origin=Origin.RELEASE.value,
+            )
+        )
+    task = doc.get("task")
+    return (str(task) if task else None), out
+
+
+def split_list_attr(value: Any) -> list[str]:
+    """`object`/`llm_objects` attrs: a list, or a comma-separated string."""
+    if value is None:
+        return []
+    if isinstance(value, list):
+        return [str(v).strip() for v in value if str(v).strip()]
+    return [s.strip() for s in str(value).split(",") if s.strip()]
+
+
+class EgoDexReader:
+    """EgoDex episodes -> camera-frame MANO-21 hands, the episode description as a primitive.
+
+    Options:
+      confidence_threshold: a joint is visible when `confidences/<joint>` > this (default 0.5);
+        without a `confidences` group every finite joint is visible.
+      camera_axes: "opencv" (default; `transforms/camera` has x right, y down, z forward, which
+        the official drawing code implies) or "arkit" (x right, y up, z backward; flipped to OpenCV).
+      image_size: (width, height); None derives it from the principal point (EgoDex K has it at
+        the exact image centre: 960, 540 -> 1920x1080).
+      read_annotations: also read `annotations/<split>/<task>/<n>.json` of the OpenEgo release.
+    """
+
+    name: ClassVar[str] = SOURCE
+
+    def __init__(
+        self,
+        confidence_threshold: float = 0.5,
+        camera_axes: Literal["opencv", "arkit"] = "opencv",
+        image_size: tuple[int, int] | None = None,
+        read_annotations: bool = True,
+        fps: float = FPS,
+    ):
+        if camera_axes not in ("opencv", "arkit"):
+            raise ValueError(f"camera_axes must be 'opencv' or 'arkit', got {camera_axes!r}")
+        self.confidence_threshold = float(confidence_threshold)
+        self.camera_axes = camera_axes
+        self.image_size = tuple(image_size) if image_size is not None else None
+        self.read_annotations = read_annotations
+        self.fps = float(fps)
+
+    # --- discovery -------------------------------------------------------------------------
+
+    def discover(self, root: Path) -> Iterator[RecordingRef]:
+        root = Path(root)
+        for dirpath, dirnames, filenames in os.walk(root):
+            dirnames.sort()
+            if Path(dirpath) == root and ANNOTATIONS_DIR in dirnames:
+                dirnames.remove(ANNOTATIONS_DIR)
+            for fn in sorted(filenames):
+                if not fn.endswith(".hdf5"):
+                    continue
+                h5 = Path(dirpath) / fn
+                rel = h5.relative_to(root).with_suffix("")
+                files = {"hdf5": h5}
+                mp4 = h5.with_suffix(".mp4")
+                if mp4.exists():
+                    files["mp4"] = mp4
+                ann = root / ANNOTATIONS_DIR / rel.with_suffix(".json")
+                if self.read_annotations and ann.exists():
+                    files["annotation"] = ann
+                yield RecordingRef(SOURCE, rel.as_posix(), h5, files)
+
+    # --- reading ---------------------------------------------------------------------------
+
+    def read(self, ref: RecordingRef) -> RecordingData:
+        path = Path(ref.files.get("hdf5", ref.path))
+        try:
+            f = h5py.File(path, "r")
+        except OSError as e:
+            raise ReaderError(path, f"not a readable HDF5 file (truncated or corrupt?): {e}") from e
+        try:
+            with f:
+                cam, world, conf, attrs, K = self._read_arrays(f, path)
+        except ReaderError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError) as e:
+            raise ReaderError(path, f"could not read HDF5 contents (truncated?): {e}") from e
+
+        cam_from_world = self._camera_from_world(cam)
+        # One batched transform for all 42 joints of all frames.
+        p_cam = np.einsum("nij,nkj->nki", cam_from_world[:, :3, :3], world) + cam_from_world[:, None, :3, 3]
+        finite = np.isfinite(p_cam).all(axis=-1)
+        visible = finite if conf is None else finite & (conf > self.confidence_threshold)
+        p_cam = np.where(visible[..., None], p_cam, np.nan).astype(np.float32)
+
+        n = p_cam.shape[0]
+        frames = HandFrames(
+            t_s=np.arange(n, dtype=np.float64) / self.fps,
+            left_joints=p_cam[:, :NUM_JOINTS],
+            right_joints=p_cam[:, NUM_JOINTS:],
+            left_visible=visible[:, :NUM_JOINTS],
+            right_visible=visible[:, NUM_JOINTS:],
+        )
+        for hand in ("left", "right"):
+            check_meters(frames.joints(hand), frames.visible(hand), path, hand)
+
+        rid = recording_id(SOURCE, ref.native_id)
+        width, height = self.image_size or (int(round(2 * K[0, 2])), int(round(2 * K[1, 2])))
+        task = Path(ref.native_id).parent.name or None
+        mp4 = ref.files.get("mp4")
+        rec = Recording(
+            recording_id=rid,
+            source=SOURCE,
+            native_id=ref.native_id,
+            task=task,
+            subject=None,
+            environment=_opt_str(attrs.get("environment")),
+            fps=self.fps,
+            num_frames=n,
+            duration_s=n / self.fps,
+            width=width,
+            height=height,
+            intrinsics=[float(v) for v in K.reshape(-1)],
+            camera_model=json.dumps({"model": "pinhole"}),
+            video_uri=str(mp4) if mp4 else None,
+            raw_uri=str(path),
+            license_id=license_id(SOURCE),
+        )
+        primitives = []
+        description = select_description(attrs)
+        if description:
+            primitives.append(
+                Primitive(
+                    primitive_id=f"{rid}#description",
+                    recording_id=rid,
+                    t_start=0.0,
+                    t_end=rec.duration_s,
+                    actor=infer_actor(frames, 0.0, rec.duration_s),
+                    objects=split_list_attr(attrs.get("object")),
+                    label=description.strip(),
+                    origin=Origin.NATIVE.value,
+                )
+            )
+        release_task = None
+        if "annotation" in ref.files:
+            release_task, release = read_release_annotation(Path(ref.files["annotation"]), rid)
+            primitives += release
+        data = RecordingData(
+            rec,
+            frames,
+            primitives,
+            extras={"attrs": attrs, "has_confidences": conf is not None, "release_task": release_task},
+        )
+        data.validate(str(path))
+        return data
+
+    def _read_arrays(self, f: h5py.File, path: Path):
+        """(camera (N,4,4), world joint positions (N,42,3), confidences (N,42) or None, attrs, K)."""
+        if "transforms" not in f or "camera" not in f["transforms"]:
+            raise ReaderError(path, "missing dataset transforms/camera")
+        tf = f["transforms"]
+        cam = np.asarray(tf["camera"][()], np.float64)
+        if cam.ndim != 3 or cam.shape[1:] != (4, 4):
+            raise ReaderError(path, f"transforms/camera has shape {cam.shape}, expected (N, 4, 4)")
+        n = cam.shape[0]
+        world = np.empty((n, len(HAND_JOINTS), 3), np.float64)
+        buf = np.empty((n, 4, 4), np.float32)
+        for k, name in enumerate(HAND_JOINTS):
+            if name not in tf:
+                raise ReaderError(path, f"missing dataset transforms/{name}")
+            ds = tf[name]
+            if ds.shape != (n, 4, 4):
+                raise ReaderError(path, f"transforms/{name} has shape {ds.shape}, expected ({n}, 4, 4)")
+            if ds.dtype == np.float32:
+                ds.read_direct(buf)
+                world[:, k] = buf[:, :3, 3]
+            else:
+                world[:, k] = ds[()][:, :3, 3]
+        conf = None
+        if "confidences" in f:
+            cg = f["confidences"]
+            conf = np.empty((n, len(HAND_JOINTS)), np.float32)
+            for k, name in enumerate(HAND_JOINTS):
+                if name not in cg:
+                    raise ReaderError(path, f"confidences group lacks confidences/{name}")
+                ds = cg[name]
+                if ds.shape != (n,):
+                    raise ReaderError(path, f"confidences/{name} has shape {ds.shape}, expected ({n},)")
+                conf[:, k] = ds[()]
+        if "camera" in f and "intrinsic" in f["camera"]:
+            K = np.asarray(f["camera/intrinsic"][()], np.float64)
+            if K.shape != (3, 3) or not np.isfinite(K).all():
+                raise ReaderError(path, f"camera/intrinsic has shape {K.shape} or non-finite values")
+        else:
+            raise ReaderError(path, "missing dataset camera/intrinsic")
+        attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
+        return cam, world, conf, attrs, K
+
+    def _camera_from_world(self, cam: np.ndarray) -> np.ndarray:
+        """Per-frame OpenCV-camera-from-world (N,4,4); rows with a non-finite pose stay NaN."""
+        r = cam[:, :3, :3]
+        if self.camera_axes == "arkit":
+            r = r @ ARKIT_TO_OPENCV  # camera axes flipped so the pose is T_world_cam(OpenCV)
+        rt = np.swapaxes(r, 1, 2)
+        out = np.zeros_like(cam)
+        out[:, :3, :3] = rt
+        out[:, :3, 3] = -np.einsum("nij,nj->ni", rt, cam[:, :3, 3])
+        out[:, 3, 3] = 1.0
+        return out
+
+
+def _opt_str(v: Any) -> str | None:
+    return None if v is None or str(v) == "" else str(v)

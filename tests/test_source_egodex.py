@@ -1,0 +1,334 @@
+"""EgoDex reader vs the sample writer's ground truth, the classic mistakes, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+
+from openego_assets.errors import ReaderError
+from openego_assets.samples import get_writer
+from openego_assets.sources import get_reader
+from openego_assets.sources.base import RecordingRef
+from openego_assets.sources.egodex import (
+    LEFT_JOINTS,
+    RIGHT_JOINTS,
+    EgoDexReader,
+    decode_attr,
+    mano21_joint_names,
+    select_description,
+)
+from openego_assets.transforms.geometry import project_pinhole
+from schemas.joints import bone_lengths, reference_bone_lengths
+
+TOL_M = 1e-4  # 0.1 mm
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    root = tmp_path_factory.mktemp("egodex")
+    truths = get_writer("egodex")(root, seed=3, duration_s=2.0)
+    return root, {t.recording.native_id: t for t in truths}
+
+
+@pytest.fixture(scope="module")
+def read_all(sample):
+    root, truths = sample
+    reader = get_reader("egodex")
+    return {ref.native_id: reader.read(ref) for ref in reader.discover(root)}
+
+
+def _max_err(got: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    return float(np.abs(got[mask] - truth[mask]).max()) if mask.any() else 0.0
+
+
+def _ref(root: Path, native_id: str) -> RecordingRef:
+    return next(r for r in EgoDexReader().discover(root) if r.native_id == native_id)
+
+
+def _world_positions(h5: Path, names: list[str]) -> np.ndarray:
+    with h5py.File(h5, "r") as f:
+        return np.stack([f[f"transforms/{n}"][()][:, :3, 3] for n in names], axis=1).astype(np.float64)
+
+
+def _camera_pose(h5: Path) -> np.ndarray:
+    with h5py.File(h5, "r") as f:
+        return f["transforms/camera"][()].astype(np.float64)
+
+
+def _bone_ratio_ok(joints: np.ndarray, visible: np.ndarray, tol: float = 1.6) -> bool:
+    """Every bone's median length within 1/tol..tol of the anatomical reference."""
+    sel = visible.all(axis=1)
+    if not sel.any():
+        return True  # nothing to check
+    med = np.median(bone_lengths(joints[sel].astype(np.float64)), axis=0)
+    ratio = med / reference_bone_lengths()
+    return bool(np.all((ratio > 1 / tol) & (ratio < tol)))
+
+
+# --- round trip -------------------------------------------------------------------------------
+
+
+def test_discover_finds_layout_with_optional_files(sample):
+    root, truths = sample
+    refs = {r.native_id: r for r in get_reader("egodex").discover(root)}
+    assert (
+        set(refs)
+        == set(truths)
+        == {"test/basic_pick_place/0", "part1/basic_pick_place/1", "part1/add_remove_lid/0"}
+    )
+    assert "mp4" not in refs["part1/add_remove_lid/0"].files  # the episode without a video
+    assert "annotation" in refs["test/basic_pick_place/0"].files
+    assert "annotation" not in refs["part1/basic_pick_place/1"].files
+    assert refs["test/basic_pick_place/0"].recording_id == "egodex/test/basic_pick_place/0"
+
+
+def test_round_trip_joints_within_0_1_mm_masks_exact(sample, read_all):
+    _, truths = sample
+    for nid, truth in truths.items():
+        got = read_all[nid]
+        for hand in ("left", "right"):
+            m = truth.frames.visible(hand)
+            np.testing.assert_array_equal(got.frames.visible(hand), m, err_msg=f"{nid} {hand}")
+            assert _max_err(got.frames.joints(hand), truth.frames.joints(hand), m) < TOL_M, (nid, hand)
+            assert np.isnan(got.frames.joints(hand)[~m]).all()
+        np.testing.assert_allclose(got.frames.t_s, truth.frames.t_s)
+        assert got.recording == truth.recording
+        assert got.primitives == truth.primitives
+    # The awkward cases really are in the sample.
+    assert not truths["part1/add_remove_lid/0"].frames.left_visible.any()  # absent hand
+    assert read_all["part1/basic_pick_place/1"].extras["has_confidences"] is False
+
+
+def test_visible_joints_project_into_the_image(read_all):
+    for got in read_all.values():
+        K = np.array(got.recording.intrinsics).reshape(3, 3)
+        for hand in ("left", "right"):
+            v = got.frames.visible(hand)
+            uv = project_pinhole(got.frames.joints(hand)[v], K)
+            assert (got.frames.joints(hand)[v][:, 2] > 0).all()
+            assert ((uv >= 0) & (uv < [got.recording.width, got.recording.height])).all()
+            assert _bone_ratio_ok(got.frames.joints(hand), v)
+
+
+def test_primitives_description_release_and_actor(read_all):
+    got = read_all["test/basic_pick_place/0"]
+    native = [p for p in got.primitives if p.origin == "native"]
+    release = [p for p in got.primitives if p.origin == "release"]
+    assert len(native) == 1 and native[0].label.startswith("Put the")  # which_llm_description = '2'
+    assert native[0].t_start == 0.0 and native[0].t_end == pytest.approx(got.recording.duration_s)
+    assert release and all(p.actor in {"left_hand", "right_hand", "both_hands", "person"} for p in release)
+    # The absent-left-hand episode's description is attributed to the right hand by its motion.
+    absent = read_all["part1/add_remove_lid/0"]
+    assert [p.actor for p in absent.primitives] == ["right_hand"]
+
+
+def test_mp4_has_the_hdf5_frame_count(read_all):
+    got = read_all["test/basic_pick_place/0"]
+    cap = cv2.VideoCapture(got.recording.video_uri)
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == got.recording.num_frames
+    assert read_all["part1/add_remove_lid/0"].recording.video_uri is None
+
+
+def test_description_rule_and_bytes_attrs():
+    attrs = {"llm_type": "reversible", "llm_description": "a", "llm_description2": "b"}
+    assert select_description(attrs | {"which_llm_description": "1"}) == "a"
+    assert select_description(attrs | {"which_llm_description": "2"}) == "b"
+    assert (
+        select_description({"llm_type": "irreversible", "llm_description": "a", "llm_description2": "b"})
+        == "a"
+    )
+    assert select_description({}) is None
+    assert decode_attr(np.bytes_(b"reversible")) == "reversible"
+    assert decode_attr(np.array(b"x")) == "x"
+
+
+def test_confidence_threshold_is_a_setting(sample):
+    root, truths = sample
+    ref = _ref(root, "test/basic_pick_place/0")
+    strict = EgoDexReader(confidence_threshold=0.9).read(ref)
+    with h5py.File(ref.path, "r") as f:
+        conf = np.stack([f[f"confidences/{n}"][()] for n in RIGHT_JOINTS], axis=1)
+    np.testing.assert_array_equal(strict.frames.right_visible, conf > 0.9)
+    assert strict.frames.right_visible.sum() < truths[ref.native_id].frames.right_visible.sum()
+
+
+# --- camera axis convention: both branches --------------------------------------------------
+
+
+def test_arkit_camera_axes_setting_both_branches(tmp_path):
+    truth = get_writer("egodex")(
+        tmp_path, seed=5, num_recordings=1, duration_s=1.0, render_video=False, camera_axes="arkit"
+    )[0]
+    ref = next(EgoDexReader().discover(tmp_path))
+    right = EgoDexReader(camera_axes="arkit").read(ref)
+    m = truth.frames.right_visible
+    np.testing.assert_array_equal(right.frames.right_visible, m)
+    assert _max_err(right.frames.right_joints, truth.frames.right_joints, m) < TOL_M
+    # The same file read with the OpenCV convention puts the hands behind the camera.
+    wrong = EgoDexReader(camera_axes="opencv").read(ref)
+    assert (wrong.frames.right_joints[m][:, 2] < 0).all()
+    with pytest.raises(ValueError, match="camera_axes"):
+        EgoDexReader(camera_axes="opengl")
+
+
+# --- the classic mistakes, each as a deliberately wrong variant the checks catch ---------------
+
+
+def test_mistake_world_frame_left_as_camera_frame(sample):
+    root, truths = sample
+    nid = "test/basic_pick_place/0"
+    truth = truths[nid]
+    world = _world_positions(_ref(root, nid).path, RIGHT_JOINTS)  # what the OpenEgo loader returns
+    m = truth.frames.right_visible
+    assert _max_err(world, truth.frames.right_joints, m) > 0.2
+
+
+def test_mistake_inverted_extrinsics(sample):
+    root, truths = sample
+    nid = "test/basic_pick_place/0"
+    h5, truth = _ref(root, nid).path, truths[nid]
+    cam, world = _camera_pose(h5), _world_positions(h5, RIGHT_JOINTS)
+    wrong = np.einsum("nij,nkj->nki", cam[:, :3, :3], world) + cam[:, None, :3, 3]  # T_world_cam applied
+    assert _max_err(wrong, truth.frames.right_joints, truth.frames.right_visible) > 0.2
+
+
+def test_mistake_transposed_rotation(sample):
+    """EgoDex stores matrices, not quaternions: the analogue of a wrong quaternion order is a transposed rotation."""
+    root, truths = sample
+    nid = "test/basic_pick_place/0"
+    h5, truth = _ref(root, nid).path, truths[nid]
+    cam, world = _camera_pose(h5), _world_positions(h5, RIGHT_JOINTS)
+    r = cam[:, :3, :3]  # should be r.T for the inverse
+    wrong = np.einsum("nij,nkj->nki", r, world - cam[:, None, :3, 3])
+    assert _max_err(wrong, truth.frames.right_joints, truth.frames.right_visible) > 0.05
+
+
+def test_mistake_left_right_swapped(sample, read_all):
+    _, truths = sample
+    nid = "test/basic_pick_place/0"
+    got, truth = read_all[nid], truths[nid]
+    both = truth.frames.left_visible & truth.frames.right_visible
+    assert _max_err(got.frames.right_joints, truth.frames.left_joints, both) > 0.1
+    # In the camera frame the left wrist is mostly left (smaller x) of the right one.
+    w = both[:, 0]
+    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.9
+
+
+def test_mistake_wrist_from_left_arm_and_finger_shift(sample, read_all):
+    """The public OpenEgo loader takes leftArm as the wrist and the metacarpals as MCPs."""
+    root, truths = sample
+    nid = "test/basic_pick_place/0"
+    h5, truth, got = _ref(root, nid).path, truths[nid], read_all[nid]
+    m = truth.frames.left_visible
+    assert _bone_ratio_ok(got.frames.left_joints, m)
+    openego = [
+        "leftArm",
+        *LEFT_JOINTS[1:5],
+        *[
+            f"left{f}Finger{s}"
+            for f in ("Index", "Middle", "Ring", "Little")
+            for s in ("Metacarpal", "Knuckle", "IntermediateBase", "Tip")
+        ],
+    ]
+    cam = _camera_pose(h5)
+    rt = np.swapaxes(cam[:, :3, :3], 1, 2)
+    wrong = np.einsum("nij,nkj->nki", rt, _world_positions(h5, openego) - cam[:, None, :3, 3])
+    assert _max_err(wrong[:, :1], truth.frames.left_joints[:, :1], m[:, :1]) > 0.1
+    assert not _bone_ratio_ok(wrong, m)
+    # Only the finger shift (correct wrist): the bone-length check still catches it.
+    wrong[:, 0] = got.frames.left_joints[:, 0]
+    assert not _bone_ratio_ok(wrong, m)
+    assert mano21_joint_names("left")[0] == "leftHand"
+
+
+def test_mistake_millimetres_is_rejected(sample, tmp_path):
+    root, _ = sample
+    src = _ref(root, "part1/basic_pick_place/1").path
+    dst = tmp_path / "part1" / "basic_pick_place" / "1.hdf5"
+    dst.parent.mkdir(parents=True)
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        for name in f["transforms"]:
+            ds = f["transforms"][name]
+            m = ds[()]
+            m[:, :3, 3] *= 1000.0
+            ds[...] = m
+    ref = next(EgoDexReader().discover(tmp_path))
+    with pytest.raises(ReaderError, match="not in meters") as e:
+        EgoDexReader().read(ref)
+    assert str(dst) in str(e.value)
+
+
+# --- bad input -------------------------------------------------------------------------------
+
+
+def _copy_episode(root: Path, tmp_path: Path, nid: str = "part1/basic_pick_place/1") -> Path:
+    dst = tmp_path / f"{nid}.hdf5"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(_ref(root, nid).path, dst)
+    return dst
+
+
+def test_truncated_hdf5_raises_reader_error(sample, tmp_path):
+    root, _ = sample
+    dst = _copy_episode(root, tmp_path)
+    data = dst.read_bytes()
+    dst.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ReaderError) as e:
+        EgoDexReader().read(next(EgoDexReader().discover(tmp_path)))
+    assert e.value.file == str(dst) and "truncated" in e.value.reason
+
+
+def test_missing_joint_and_wrong_shape_raise_reader_error(sample, tmp_path):
+    root, _ = sample
+    dst = _copy_episode(root, tmp_path)
+    with h5py.File(dst, "r+") as f:
+        del f["transforms/rightIndexFingerTip"]
+    with pytest.raises(ReaderError, match="transforms/rightIndexFingerTip"):
+        EgoDexReader().read(next(EgoDexReader().discover(tmp_path)))
+    with h5py.File(dst, "r+") as f:
+        f["transforms/rightIndexFingerTip"] = np.zeros((5, 4, 4), np.float32)
+    with pytest.raises(ReaderError, match=r"has shape \(5, 4, 4\)"):
+        EgoDexReader().read(next(EgoDexReader().discover(tmp_path)))
+
+
+def test_bad_release_annotation_raises_reader_error(sample, tmp_path):
+    root, _ = sample
+    nid = "part1/basic_pick_place/1"
+    _copy_episode(root, tmp_path, nid)
+    ann = tmp_path / "annotations" / f"{nid}.json"
+    ann.parent.mkdir(parents=True)
+    ann.write_text(
+        json.dumps(
+            {
+                "task": "t",
+                "actions": [
+                    {"start_timestamp": 2.0, "end_timestamp": 1.0, "label": "x", "actors": ["left_hand"]}
+                ],
+            }
+        )
+    )
+    with pytest.raises(ReaderError, match="after end") as e:
+        EgoDexReader().read(next(EgoDexReader().discover(tmp_path)))
+    assert e.value.file == str(ann)
+    ann.write_text(
+        json.dumps(
+            {"actions": [{"start_timestamp": 0, "end_timestamp": 1, "label": "x", "actors": ["left_foot"]}]}
+        )
+    )
+    with pytest.raises(ReaderError, match="actors"):
+        EgoDexReader().read(next(EgoDexReader().discover(tmp_path)))
+    # Without the annotation option the same folder reads.
+    assert EgoDexReader(read_annotations=False).read(
+        next(EgoDexReader(read_annotations=False).discover(tmp_path))
+    )
