@@ -1,0 +1,150 @@
+"""MediaPipe Tasks HandLandmarker over the frames of one recording (VIDEO running mode).
+
+Handedness is reported as MediaPipe gives it. MediaPipe's label assumes a mirrored (selfie)
+image; on an egocentric, unmirrored frame the label of a real hand is the opposite side
+(`handedness="swap"`). Drawn hands have no palm/back, so their label is unreliable: the
+`handedness="position"` setting assigns sides by where the hand is in the image instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from openego_assets.detection.model import require_model
+from schemas.joints import NUM_JOINTS
+
+HANDEDNESS_MODES = ("as_reported", "swap", "position")
+
+
+@dataclass
+class FrameLandmarks:
+    """Detections of one frame: per side, (21, 2) normalized x, y in [0, 1] (or None) and a score."""
+
+    left: np.ndarray | None = None
+    right: np.ndarray | None = None
+    left_score: float = 0.0
+    right_score: float = 0.0
+
+    def side(self, hand: str) -> np.ndarray | None:
+        return self.left if hand == "left" else self.right
+
+
+@dataclass
+class Detection:
+    """One detected hand as MediaPipe reports it."""
+
+    landmarks: np.ndarray  # (21, 2) normalized x, y
+    label: str  # "Left" / "Right", as reported
+    score: float
+
+
+def assign_sides(detections: list[Detection], handedness: str = "as_reported") -> FrameLandmarks:
+    """Map detections to left/right per the handedness setting; the better score wins a tie."""
+    if handedness not in HANDEDNESS_MODES:
+        raise ValueError(f"handedness must be one of {HANDEDNESS_MODES}, got {handedness!r}")
+    out = FrameLandmarks()
+    if handedness == "position" and len(detections) == 2:
+        a, b = sorted(detections, key=lambda d: float(d.landmarks[0, 0]))
+        out.left, out.left_score, out.right, out.right_score = a.landmarks, a.score, b.landmarks, b.score
+        return out
+    for d in sorted(detections, key=lambda d: -d.score):
+        if handedness == "position":
+            side = "left" if float(d.landmarks[0, 0]) < 0.5 else "right"
+        else:
+            side = d.label.lower()
+            if handedness == "swap":
+                side = "left" if side == "right" else "right"
+        if side not in ("left", "right") or out.side(side) is not None:
+            continue
+        setattr(out, side, d.landmarks)
+        setattr(out, f"{side}_score", d.score)
+    return out
+
+
+class HandLandmarkDetector:
+    """A HandLandmarker in VIDEO mode; use as a context manager (it must be closed)."""
+
+    def __init__(
+        self,
+        model_path: str | Path | None = None,
+        num_hands: int = 2,
+        min_detection_confidence: float = 0.2,
+        min_presence_confidence: float = 0.2,
+        min_tracking_confidence: float = 0.3,
+    ):
+        from mediapipe.tasks.python.core.base_options import BaseOptions
+        from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions
+        from mediapipe.tasks.python.vision.core.vision_task_running_mode import VisionTaskRunningMode
+
+        path = require_model(model_path)
+        options = HandLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(path)),
+            running_mode=VisionTaskRunningMode.VIDEO,
+            num_hands=num_hands,
+            min_hand_detection_confidence=min_detection_confidence,
+            min_hand_presence_confidence=min_presence_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+        )
+        self._landmarker = HandLandmarker.create_from_options(options)
+        self._last_ms = -1
+
+    def __enter__(self) -> HandLandmarkDetector:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._landmarker is not None:
+            self._landmarker.close()
+            self._landmarker = None
+
+    def detect(self, bgr: np.ndarray, t_s: float) -> list[Detection]:
+        """Detect hands in one BGR uint8 frame at time t_s (strictly increasing across calls)."""
+        import mediapipe as mp
+
+        ms = max(int(round(t_s * 1000.0)), self._last_ms + 1)  # VIDEO mode needs increasing stamps
+        self._last_ms = ms
+        rgb = np.ascontiguousarray(bgr[..., ::-1])
+        result = self._landmarker.detect_for_video(mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb), ms)
+        out = []
+        for lms, cats in zip(result.hand_landmarks, result.handedness, strict=True):
+            pts = np.array([[lm.x, lm.y] for lm in lms], np.float64)
+            if pts.shape != (NUM_JOINTS, 2):
+                continue
+            out.append(Detection(pts, cats[0].category_name, float(cats[0].score)))
+        return out
+
+
+def detect_recording(
+    frames: Iterable[np.ndarray],
+    times_s: Iterable[float],
+    handedness: str = "as_reported",
+    model_path: str | Path | None = None,
+    **detector_options,
+) -> list[FrameLandmarks]:
+    """Run one VIDEO-mode landmarker across a recording's BGR frames."""
+    out = []
+    with HandLandmarkDetector(model_path, **detector_options) as det:
+        for img, t in zip(frames, times_s, strict=True):
+            out.append(assign_sides(det.detect(img, float(t)), handedness))
+    return out
+
+
+def iter_video_frames(path: str | Path) -> Iterator[np.ndarray]:
+    """BGR frames of a video file, in order."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                return
+            yield img
+    finally:
+        cap.release()
