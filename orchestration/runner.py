@@ -43,6 +43,7 @@ def materialize_sources(
     instance: DagsterInstance | None = None,
     on_source: Callable[[str], None] | None = None,
     raise_on_error: bool = True,
+    log_level: str = "WARNING",
 ) -> dict[str, bool]:
     """Run the ingestion assets for each source partition; the config is <data-dir>/openego.yaml."""
     data_dir = Path(data_dir)
@@ -59,6 +60,7 @@ def materialize_sources(
             instance=instance,
             raise_on_error=raise_on_error,
             tags={"openego/source": source},
+            run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
         )
         out[source] = result.success
         if not result.success and raise_on_error:

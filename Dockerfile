@@ -1,0 +1,16 @@
+# One image for the Dagster webserver, daemon, code and the query API.
+FROM python:3.11-slim
+RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 git && rm -rf /var/lib/apt/lists/*
+WORKDIR /opt/openego
+COPY pyproject.toml README.md ./
+COPY schemas schemas
+COPY openego_assets openego_assets
+COPY orchestration orchestration
+COPY training training
+COPY api api
+COPY sql sql
+# CPU torch first, so the resolver does not pull a CUDA build.
+RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+    && pip install --no-cache-dir -e .
+ENV DAGSTER_HOME=/opt/dagster/home OPENEGO_DATA_DIR=/data
+COPY deploy/dagster.yaml deploy/workspace.yaml /opt/dagster/home/

@@ -1,0 +1,36 @@
+# Quick start: `make demo` then `make test`.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DATA_DIR ?= data/demo
+
+.PHONY: demo test lint bench setup clean compose-check
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	$(VENV)/bin/openego demo --data-dir $(DATA_DIR)
+
+test: setup
+	$(VENV)/bin/pytest -n 2 -q tests
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+bench: setup
+	mkdir -p bench/results
+	$(PY) bench/ingest.py --json bench/results/ingest.json
+
+compose-check: setup
+	$(VENV)/bin/docker-compose -f docker-compose.yml config --quiet
+
+clean:
+	rm -rf data/demo .pytest_cache

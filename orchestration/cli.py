@@ -1,0 +1,248 @@
+"""The `openego` command line: demo, samples, ingest, sql (+ train/evaluate and serve/keys)."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(
+    help="OpenEgo Platform: unified egocentric hand data.", no_args_is_help=True, add_completion=False
+)
+samples_app = typer.Typer(help="Write tiny faithful copies of the native formats.", no_args_is_help=True)
+app.add_typer(samples_app, name="samples")
+console = Console(width=140)
+
+DataDir = Annotated[Path, typer.Option("--data-dir", help="Warehouse folder (Parquet + openego.duckdb).")]
+
+
+def _quiet_dagster() -> None:
+    for name in ("dagster", "dagster.builtin"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+@samples_app.command("write")
+def samples_write(
+    source: Annotated[str, typer.Argument(help="A source id or openego_release.")],
+    out_dir: Annotated[Path, typer.Argument(help="Folder to write into.")],
+    seed: int = 0,
+    num_recordings: Annotated[
+        int | None, typer.Option(help="Recordings to write (writer default if unset).")
+    ] = None,
+) -> None:
+    """Write a sample of SOURCE's native layout from known ground truth."""
+    from openego_assets.samples import write_samples
+
+    truths = write_samples(source, out_dir, seed=seed, num_recordings=num_recordings)
+    console.print(
+        f"wrote {len(truths)} recordings ({sum(t.recording.num_frames for t in truths)} frames) to {out_dir}"
+    )
+
+
+def _ingest_roots(data_dir: Path, source: str, root: Path) -> list[str]:
+    """Add `root` to the data dir's config for the source(s) it holds; return those sources."""
+    from openego_assets.sources import get_reader
+    from orchestration.resources import CONFIG_FILE, load_platform_config, save_platform_config
+    from schemas.records import SourceRoot
+
+    cfg = load_platform_config(
+        data_dir / CONFIG_FILE if (data_dir / CONFIG_FILE).exists() else None, str(data_dir)
+    )
+    root = root.resolve()
+    if not root.exists():
+        raise typer.BadParameter(f"{root} does not exist", param_hint="--root")
+    if source == "openego_release":
+        found = sorted({ref.source for ref in get_reader("openego_release").discover(root)})
+        if not found:
+            raise typer.BadParameter(
+                f"{root} holds no OpenEgo release demos (<benchmark>/demo_*/annotation.json)"
+            )
+    else:
+        found = [source]
+    sources = {k: list(v) for k, v in cfg.sources.items()}
+    entry = SourceRoot(reader=source, root=str(root))
+    for s in found:
+        if not any(r.reader == entry.reader and Path(r.root).resolve() == root for r in sources.get(s, [])):
+            sources.setdefault(s, []).append(entry)
+    save_platform_config(
+        cfg.model_copy(update={"sources": sources, "data_dir": str(data_dir)}), data_dir / CONFIG_FILE
+    )
+    return found
+
+
+def _summary(data_dir: Path) -> Table:
+    from openego_assets import warehouse
+
+    con = warehouse.connect(data_dir)
+    try:
+        rows = con.execute(
+            """
+            SELECT r.source, count(*) AS recordings, sum(r.num_frames) AS frames,
+                   (SELECT count(*) FROM primitives p WHERE p.source = r.source) AS primitives,
+                   (SELECT count(*) FROM splits s WHERE s.source = r.source AND s.split = 'heldout') AS heldout,
+                   (SELECT count(*) FROM quarantine q WHERE q.source = r.source) AS quarantined,
+                   any_value(r.license_id) AS license
+            FROM recordings r GROUP BY r.source ORDER BY r.source
+            """
+        ).fetchall()
+    finally:
+        con.close()
+    t = Table(title=f"OpenEgo warehouse: {data_dir}")
+    for c in ("source", "recordings", "frames", "primitives", "held out", "quarantined", "license"):
+        t.add_column(c, justify="right" if c not in ("source", "license") else "left")
+    for r in rows:
+        t.add_row(*[str(x) for x in r])
+    return t
+
+
+def _materialize(data_dir: Path, sources: list[str]) -> None:
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from orchestration.runner import materialize_sources
+
+    _quiet_dagster()
+    with Progress(
+        SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console
+    ) as bar:
+        task = bar.add_task("materializing", total=len(sources))
+
+        def on_source(s: str) -> None:
+            bar.update(
+                task,
+                description=f"materializing raw_recordings → hand_frames → primitives → licenses → splits [{s}]",
+            )
+
+        for s in sources:
+            materialize_sources(data_dir, [s], on_source=on_source)
+            bar.advance(task)
+
+
+@app.command()
+def ingest(
+    source: Annotated[
+        str, typer.Option(help="Reader: a source id, or openego_release for the release layout.")
+    ],
+    root: Annotated[Path, typer.Option(help="The downloaded dataset's folder.")],
+    data_dir: DataDir = Path("data/demo"),
+) -> None:
+    """Ingest a dataset through the Dagster assets; re-ingesting replaces that source's rows."""
+    from openego_assets.sources import READERS
+
+    if source not in READERS:
+        raise typer.BadParameter(
+            f"unknown reader {source!r}; known: {', '.join(sorted(READERS))}", param_hint="--source"
+        )
+    sources = _ingest_roots(data_dir, source, root)
+    _materialize(data_dir, sources)
+    console.print(_summary(data_dir))
+
+
+@app.command()
+def sql(
+    query: Annotated[str, typer.Argument(help="SQL over the views (recordings, hand_frames, ...).")],
+    data_dir: DataDir = Path("data/demo"),
+) -> None:
+    """Run a read-only SQL query against the warehouse catalog."""
+    from openego_assets import warehouse
+
+    con = warehouse.connect(data_dir, read_only=True)
+    try:
+        rel = con.sql(query)
+        if rel is None:
+            return
+        cols = rel.columns
+        rows = rel.fetchall()
+    finally:
+        con.close()
+    t = Table(*cols)
+    for r in rows:
+        t.add_row(*[str(x) for x in r])
+    console.print(t)
+
+
+def demo_config(data_dir: Path, sample_dirs: dict[str, Path]):
+    """Sources -> roots for the demo: the release sample for every benchmark, plus each native sample."""
+    from openego_assets.sources.openego_release import OpenEgoReleaseReader
+    from schemas.records import PlatformConfig, SourceRoot
+
+    sources: dict[str, list[SourceRoot]] = {}
+    release = sample_dirs.pop("openego_release", None)
+    if release is not None:
+        for s in sorted({r.source for r in OpenEgoReleaseReader().discover(release)}):
+            sources.setdefault(s, []).append(
+                SourceRoot(reader="openego_release", root=str(release.resolve()))
+            )
+    for name, d in sample_dirs.items():
+        sources.setdefault(name, []).append(SourceRoot(reader=name, root=str(d.resolve())))
+    return PlatformConfig(data_dir=str(data_dir), sources=sources)
+
+
+@app.command()
+def demo(
+    data_dir: DataDir = Path("data/demo"),
+    seed: int = 0,
+    fresh: Annotated[bool, typer.Option(help="Delete the data dir first.")] = True,
+    train: Annotated[bool, typer.Option(help="Train and evaluate the policy too.")] = True,
+) -> None:
+    """Write the embedded samples, materialize every asset through Dagster, print a summary."""
+    from openego_assets.samples import available_writers, write_samples
+    from orchestration.resources import CONFIG_FILE, save_platform_config
+
+    t0 = time.time()
+    if fresh and data_dir.exists():
+        shutil.rmtree(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    sample_dirs: dict[str, Path] = {}
+    writers = available_writers()
+    with console.status("writing samples") as status:
+        for name in writers:
+            status.update(f"writing the {name} sample")
+            d = data_dir / "samples" / name
+            truths = write_samples(name, d, seed=seed)
+            sample_dirs[name] = d
+            console.print(
+                f"  sample {name}: {len(truths)} recordings, {sum(t.recording.num_frames for t in truths)} frames → {d}"
+            )
+    cfg = demo_config(data_dir, sample_dirs)
+    save_platform_config(cfg, data_dir / CONFIG_FILE)
+    _materialize(data_dir, sorted(cfg.sources))
+    if train:
+        _train_demo(data_dir)
+    console.print(_summary(data_dir))
+    console.print(f"done in {time.time() - t0:.0f} s. Look at it:")
+    console.print(f'  duckdb {data_dir}/openego.duckdb -c "select * from recording_overview limit 10"')
+    console.print(
+        f"  DAGSTER_HOME={(data_dir / 'dagster_home').resolve()} OPENEGO_DATA_DIR={data_dir} .venv/bin/dagster dev -m orchestration.definitions"
+    )
+
+
+def _train_demo(data_dir: Path) -> None:
+    """Train and evaluate the policy on the demo warehouse, when the training package provides it."""
+    try:
+        from orchestration.training_runner import materialize_training  # type: ignore[import-not-found]
+    except ImportError:
+        console.print("  (training assets not available in this installation)")
+        return
+    _quiet_dagster()
+    with console.status("training the policy and evaluating it (policy_model → evaluation_metrics)"):
+        materialize_training(data_dir)
+
+
+def _register_subcommands() -> None:
+    from api.cli import register as register_api
+    from training.cli import register as register_training
+
+    register_training(app)
+    register_api(app)
+
+
+_register_subcommands()
+
+if __name__ == "__main__":
+    app()
