@@ -1,0 +1,505 @@
+"""HOT3D sample writer (full layout, no VRS): sequences generated from known camera-frame truth.
+
+The truth hands (motion.generate_recording) are encoded as UmeTrack poses: a per-sample profile
+whose rest skeleton is the generator's hand at its scale, wrist transforms T_world_wrist, and
+joint angles solved exactly per frame (fingers: abduction about y then flexion about x; the
+thumb bends in one plane). The writer checks that UmeTrack forward kinematics reproduces the
+truth to 1e-5 m before writing. Camera poses become T_world_device = T_world_camera @
+inv(T_device_camera). Hand and headset files interleave RGB (214-1) and SLAM (1201-1/2) entries
+~90 us apart, as real files do; the SLAM entries carry a different pose, so a reader that picks
+the wrong stream is caught. What the format cannot carry is dropped from the returned truth:
+per-finger occlusions (a tracked hand is visible wherever it projects into the image) and
+primitives (HOT3D has no language).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.samples.motion import generate_recording, hand_local_joints
+from openego_assets.transforms import fisheye, umetrack
+from openego_assets.transforms.geometry import (
+    apply_rigid,
+    invert_rigid,
+    matrix_to_quat_wxyz,
+    quat_wxyz_to_matrix,
+    rigid,
+)
+from schemas.joints import REFERENCE_BONE_LENGTHS_M
+
+# Aria RGB calibration of the real HOT3D sample (P0003_c701bd11, online_calibration camera-rgb).
+ARIA_RGB_PARAMS = [
+    609.3602294921875, 706.2735595703125, 704.17626953125, 0.38424140214920044, -0.3806401193141937,
+    -0.12207936495542526, 1.555517315864563, -1.9891928434371948, 0.7251640558242798,
+    -0.0009960847673937678, 0.00020426079572644085, 0.0022028556559234858, -0.0004090230504516512,
+    -0.001457472681067884, 0.0002504018775653094,
+]  # fmt: skip
+ARIA_RGB_T_DEVICE_CAMERA = ([0.9431785122262992, 0.3286754082265991, 0.03767550810144332, 0.031101867965789714],
+                            [-0.0038260073816772273, -0.01272303558927869, -0.0031469770875251555])  # fmt: skip
+SLAM_PARAMS = [241.5, 318.4, 237.4] + [0.0] * 12
+SLAM_OFFSET_NS = 90_813  # SLAM exposures follow the RGB one by ~90 us
+HEADSET_HEADER = "object_uid,timestamp[ns],t_wo_x[m],t_wo_y[m],t_wo_z[m],q_wo_w,q_wo_x,q_wo_y,q_wo_z"
+BOX_HEADER = "stream_id,hand_index,timestamp[ns],x_min[pixel],x_max[pixel],y_min[pixel],y_max[pixel],visibility_ratio[%]"
+FLIP_X = np.diag([-1.0, 1.0, 1.0])
+
+# (native id, participant, generate_recording options, layout quirks)
+SEQUENCES: list[tuple[str, dict[str, Any], dict[str, Any]]] = [
+    ("P0001_a1b2c3d4", {}, {"masks": True}),
+    ("P0009_5e6f7a8b", {"absent_hand": "left"}, {"masks": False}),  # timestamps from box2d_hands.csv only
+]
+NO_GT_SEQUENCE = "P0004_0badc0de"  # test split: metadata says no ground truth, no hand files
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame proper rotation R (T,3,3) and t (T,3) with dst ~ R src + t; src (J,3), dst (T,J,3)."""
+    sc = src.mean(0)
+    dc = dst.mean(1)
+    h = np.einsum("ja,tjb->tab", src - sc, dst - dc[:, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.tile(np.eye(3), (len(d), 1, 1))
+    fix[:, 2, 2] = d
+    r = np.swapaxes(vt, -1, -2) @ fix @ np.swapaxes(u, -1, -2)
+    return r, dc - np.einsum("tab,b->ta", r, sc)
+
+
+def _angle_in_plane(u: np.ndarray, d: np.ndarray, n: np.ndarray) -> np.ndarray:
+    return np.arctan2(
+        np.einsum("...a,a->...", np.cross(u, d), n), np.einsum("...a,...a->...", u * np.ones_like(d), d)
+    )
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def encode_umetrack(
+    full_world: dict[str, np.ndarray], scale: float
+) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+    """UmeTrack profile (JSON dict, mm) and per hand {wrist (T,4,4), angles (T,22)} reproducing the joints."""
+    rest_left = hand_local_joints(np.zeros(1), scale, "left")[0]
+    fixed = [0, 1, 5, 9, 13, 17]  # wrist, thumb CMC, finger MCPs: rigid with the hand frame
+    local: dict[str, np.ndarray] = {}
+    wrists: dict[str, np.ndarray] = {}
+    for hand, pts in full_world.items():
+        src = rest_left[fixed] if hand == "left" else rest_left[fixed] @ FLIP_X
+        r, t = _kabsch(src, pts[:, fixed])
+        wrists[hand] = rigid(r, t)
+        loc = np.einsum("tba,tjb->tja", r, pts - t[:, None])  # R^T (p - t)
+        local[hand] = loc if hand == "left" else loc @ FLIP_X  # in the left-hand model's frame
+    both = np.concatenate(list(local.values()), axis=0)
+    # Thumb: all its segments lie in one plane through the CMC.
+    segs = _unit(np.diff(both[:, 1:5], axis=1))  # (T, 3, 3)
+    _, _, vt = np.linalg.svd(segs.reshape(-1, 3))
+    n = vt[2]
+    u = _unit(segs[:, 0].mean(0) - np.dot(segs[:, 0].mean(0), n) * n)
+    if np.abs(np.einsum("tka,a->tk", segs, n)).max() > 1e-5:
+        raise RuntimeError("the generator's thumb is not planar; the UmeTrack encoding would not be exact")
+    seg_len = np.linalg.norm(np.diff(both[:, 1:5], axis=1), axis=-1).mean(0)
+    cmc = rest_left[1]
+    z, x, y = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    axes = [x, n, n, n]
+    rest = [0.5 * cmc, cmc, cmc + u * seg_len[0], cmc + u * (seg_len[0] + seg_len[1])]
+    lm = np.zeros((21, 3))
+    lm[0] = rest[3] + u * seg_len[2]
+    lm[6], lm[7] = rest[2], rest[3]
+    bones = np.zeros((21, 3), int)
+    bones[:, 0] = [4, 7, 10, 13, 16, 1, 2, 3, 1, 5, 6, 1, 8, 9, 1, 11, 12, 1, 14, 15, 1]
+    for f in range(4):
+        j0 = 5 + 4 * f
+        mcp = rest_left[j0]
+        lens = np.linalg.norm(np.diff(both[:, j0 : j0 + 4], axis=1), axis=-1).mean(0)
+        axes += [y, x, x, x]
+        rest += [mcp, mcp, mcp + z * lens[0], mcp + z * (lens[0] + lens[1])]
+        lm[8 + 3 * f] = mcp
+        lm[9 + 3 * f] = mcp + z * lens[0]
+        lm[10 + 3 * f] = mcp + z * (lens[0] + lens[1])
+        lm[1 + f] = mcp + z * lens.sum()
+    axes += [y, z]
+    rest += [np.zeros(3), np.zeros(3)]
+    lm[20] = rest_left[[0, 5, 9, 13, 17]].mean(0)
+    weights = np.zeros((21, 3))
+    weights[:, 0] = 1.0
+    profile = {
+        "hand_model": {
+            "joint_rotation_axes": np.asarray(axes).tolist(),
+            "joint_rest_positions": (np.asarray(rest) * 1000.0).tolist(),
+            "joint_frame_index": [
+                255,
+                2,
+                3,
+                4,
+                255,
+                5,
+                6,
+                7,
+                255,
+                8,
+                9,
+                10,
+                255,
+                11,
+                12,
+                13,
+                255,
+                14,
+                15,
+                16,
+                255,
+                0,
+            ],
+            "joint_parent": [
+                255,
+                0,
+                1,
+                2,
+                255,
+                4,
+                5,
+                6,
+                255,
+                8,
+                9,
+                10,
+                255,
+                12,
+                13,
+                14,
+                255,
+                16,
+                17,
+                18,
+                255,
+                20,
+            ],
+            "joint_first_child": [
+                1,
+                2,
+                3,
+                255,
+                5,
+                6,
+                7,
+                255,
+                9,
+                10,
+                11,
+                255,
+                13,
+                14,
+                15,
+                255,
+                17,
+                18,
+                19,
+                255,
+                21,
+                255,
+            ],
+            "joint_next_sibling": [
+                4,
+                255,
+                255,
+                255,
+                8,
+                255,
+                255,
+                255,
+                12,
+                255,
+                255,
+                255,
+                16,
+                255,
+                255,
+                255,
+                20,
+            ]
+            + [255] * 5,
+            "joint_limits": [[-3.2, 3.2]] * 22,
+            "landmark_rest_positions": (lm * 1000.0).tolist(),
+            "landmark_rest_bone_indices": bones.tolist(),
+            "landmark_rest_bone_weights": weights.tolist(),
+            "hand_scale": 1.0,
+        }
+    }
+    poses: dict[str, dict[str, np.ndarray]] = {}
+    for hand, loc in local.items():
+        t = loc.shape[0]
+        a = np.zeros((t, 22))
+        d = _unit(np.diff(loc[:, 1:5], axis=1))
+        phi = _angle_in_plane(u, d, n)  # (T, 3)
+        a[:, 1], a[:, 2], a[:, 3] = phi[:, 0], phi[:, 1] - phi[:, 0], phi[:, 2] - phi[:, 1]
+        for f in range(4):
+            j0 = 5 + 4 * f
+            d = _unit(np.diff(loc[:, j0 : j0 + 4], axis=1))
+            s = np.arctan2(d[:, 0, 0], d[:, 0, 2])
+            c, si = np.cos(-s), np.sin(-s)
+            # Undo the abduction (rotation about y), then read the flexion about x.
+            vy = d[..., 1]
+            vz = -si[:, None] * d[..., 0] + c[:, None] * d[..., 2]
+            theta = np.unwrap(np.arctan2(-vy, vz), axis=1)
+            a[:, 4 + 4 * f] = s
+            a[:, 5 + 4 * f] = theta[:, 0]
+            a[:, 6 + 4 * f] = theta[:, 1] - theta[:, 0]
+            a[:, 7 + 4 * f] = theta[:, 2] - theta[:, 1]
+        poses[hand] = {"wrist": wrists[hand], "angles": a}
+    prof = umetrack.UmeTrackProfile.from_json(profile)
+    for hand, p in poses.items():
+        got = umetrack.mano21(prof, p["angles"], p["wrist"], hand == "right", "model")
+        err = np.abs(got - full_world[hand]).max()
+        if err > 1e-5:  # float32 truth: exact to ~1e-7 m
+            raise RuntimeError(f"UmeTrack encoding of the {hand} hand is off by {err:.2e} m")
+    return profile, poses
+
+
+def _wrist_json(m: np.ndarray, flip_sign: bool) -> dict[str, list[float]]:
+    q = matrix_to_quat_wxyz(m[:3, :3])
+    if flip_sign:  # q and -q are the same rotation; real files contain both signs
+        q = -q
+    return {"t_xyz": [float(v) for v in m[:3, 3]], "q_wxyz": [float(v) for v in q]}
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+def _calibration_line(tracking_us: int, t_dc: np.ndarray, rgb_params: list[float]) -> str:
+    q = matrix_to_quat_wxyz(t_dc[:3, :3])
+    cams = []
+    for label, params, tq in (
+        ("camera-slam-left", SLAM_PARAMS, ([1.0, [0.0, 0.0, 0.0]], [0.0, 0.0, 0.0])),
+        ("camera-slam-right", SLAM_PARAMS, ([0.79, [0.61, 0.0, 0.03]], [0.004, -0.109, -0.084])),
+        (
+            "camera-rgb",
+            rgb_params,
+            ([float(q[0]), [float(v) for v in q[1:]]], [float(v) for v in t_dc[:3, 3]]),
+        ),
+    ):
+        cams.append(
+            {
+                "Calibrated": True,
+                "Projection": {
+                    "Params": params,
+                    "Description": "see FisheyeRadTanThinPrism.h",
+                    "Name": fisheye.MODEL_NAME,
+                },
+                "T_Device_Camera": {"Translation": tq[1], "UnitQuaternion": tq[0]},
+                "SerialNumber": "0000",
+                "Label": label,
+            }
+        )
+    return json.dumps(
+        {
+            "utc_timestamp_ns": -1,
+            "tracking_timestamp_us": tracking_us,
+            "ImuCalibrations": [],
+            "CameraCalibrations": cams,
+        }
+    )
+
+
+def _scale_of(truth: RecordingData) -> float:
+    j = truth.extras["left_joints_full"][0].astype(np.float64)
+    return float(np.linalg.norm(j[5] - j[0]) / REFERENCE_BONE_LENGTHS_M["index_mcp"])
+
+
+def write_sequence(
+    out_dir: Path,
+    native_id: str,
+    seed: int,
+    duration_s: float,
+    gen_kw: dict[str, Any],
+    quirks: dict[str, Any],
+) -> RecordingData:
+    """Write one sequence folder (atomically: a temporary folder, then rename) and return its truth."""
+    rng = np.random.default_rng(seed + 17)
+    width = height = 1408
+    truth = generate_recording(
+        "hot3d", native_id, seed=seed, duration_s=duration_s, fps=30.0, width=width, height=height, **gen_kw
+    )
+    n = truth.recording.num_frames
+    cam_model = fisheye.camera_model_dict(ARIA_RGB_PARAMS, width, height, "camera-rgb")
+    t_wc = truth.extras["camera_to_world"]
+    q_dc, tr_dc = ARIA_RGB_T_DEVICE_CAMERA
+    t_dc = rigid(quat_wxyz_to_matrix(np.array(q_dc)), np.array(tr_dc))
+    t_wd = t_wc @ invert_rigid(t_dc)
+    full_cam = {h: truth.extras[f"{h}_joints_full"].astype(np.float64) for h in ("left", "right")}
+    full_world = {h: apply_rigid(t_wc, full_cam[h]) for h in full_cam}
+    # The writer's own double-precision truth: world -> camera through the same poses it writes.
+    profile, poses = encode_umetrack(full_world, _scale_of(truth))
+    present = {
+        h: truth.frames.visible(h).any(axis=1) for h in ("left", "right")
+    }  # whole-hand dropouts = untracked
+    rgb_ts = 56_000_000_000_000 + seed * 1_000_000_000 + np.round(np.arange(n) * 1e9 / 30.0).astype(np.int64)
+    rgb_ts += rng.integers(-40_000, 40_000, n)  # exposure jitter
+    slam_ts = rgb_ts + SLAM_OFFSET_NS
+
+    final = out_dir / native_id
+    tmp = out_dir / f".{native_id}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    _write_text(
+        tmp / "metadata.json",
+        json.dumps(
+            {
+                "gt_available_status": {
+                    "mano_hand_pose_gt": False,
+                    "umetrack_hand_pose_gt": True,
+                    "object_pose_gt": True,
+                },
+                "headset": "Aria",
+                "participant_id": native_id.split("_")[0],
+                "recording_name": native_id,
+            },
+            indent=4,
+        ),
+    )
+    # Headset: one row per image timestamp of every stream; the SLAM rows hold the next frame's pose.
+    rows = [HEADSET_HEADER]
+    for i in range(n):
+        for ts, m in ((rgb_ts[i], t_wd[i]), (slam_ts[i], t_wd[min(i + 1, n - 1)])):
+            q = matrix_to_quat_wxyz(m[:3, :3])
+            rows.append(
+                ",".join(
+                    [str(5411364721403), str(int(ts))]
+                    + [repr(float(v)) for v in m[:3, 3]]
+                    + [repr(float(v)) for v in q]
+                )
+            )
+    _write_text(tmp / "headset_trajectory.csv", "\n".join(rows) + "\n")
+    # Hands: interleaved RGB / SLAM entries; a missing hand is a missing "0"/"1" key.
+    lines = []
+    for i in range(n):
+        for ts, k, shift in ((rgb_ts[i], i, 0.0), (slam_ts[i], min(i + 1, n - 1), 0.003)):
+            hp = {}
+            for hand, key in (("left", "0"), ("right", "1")):
+                if not present[hand][k]:
+                    continue
+                w = poses[hand]["wrist"][k].copy()
+                w[0, 3] += shift
+                hp[key] = {
+                    "wrist_xform": _wrist_json(w, flip_sign=bool(i % 7 == 3)),
+                    "joint_angles": [float(v) for v in poses[hand]["angles"][k]],
+                    "hand_confidence": 1.0,
+                }
+            lines.append(json.dumps({"timestamp_ns": int(ts), "hand_poses": hp}))
+    _write_text(tmp / "umetrack_hand_pose_trajectory.jsonl", "\n".join(lines) + "\n")
+    _write_text(tmp / "umetrack_hand_user_profile.json", json.dumps(profile))
+    calib = [_calibration_line(113_585_202_412 + 33_333 * i, t_dc, ARIA_RGB_PARAMS) for i in range(3)]
+    _write_text(tmp / "mps" / "slam" / "online_calibration.jsonl", "\n".join(calib) + "\n")
+
+    # Truth as the format carries it: a tracked hand's joint is visible where it projects into the image.
+    vis = {h: present[h][:, None] & fisheye.in_image(full_cam[h], cam_model) for h in full_cam}
+    # 2D boxes of the RGB stream (raw image), empty for an untracked / unseen hand.
+    box_rows = [BOX_HEADER]
+    for i in range(n):
+        for hand, idx in (("left", 0), ("right", 1)):
+            for stream, ts in (("214-1", rgb_ts[i]), ("1201-1", slam_ts[i]), ("1201-2", slam_ts[i])):
+                v = vis[hand][i]
+                if stream == "214-1" and v.any():
+                    uv = fisheye.project_points(full_cam[hand][i][v], cam_model)
+                    lo, hi = np.floor(uv.min(0)), np.ceil(uv.max(0))
+                    box_rows.append(f"{stream},{idx},{int(ts)},{lo[0]},{hi[0]},{lo[1]},{hi[1]},{v.mean()}")
+                elif stream == "214-1":
+                    box_rows.append(f"{stream},{idx},{int(ts)},,,,,0.0")
+    _write_text(tmp / "box2d_hands.csv", "\n".join(box_rows) + "\n")
+    if quirks.get("masks", True):
+        mask_rows = ["timestamp[ns],stream_id,mask"]
+        for i in range(n):
+            mask_rows.append(f"{int(rgb_ts[i])},214-1,{present['left'][i] or present['right'][i]}")
+            mask_rows.append(f"{int(slam_ts[i])},1201-1,True")
+            mask_rows.append(f"{int(slam_ts[i])},1201-2,True")
+        for name in ("mask_hand_pose_available", "mask_headset_pose_available"):
+            _write_text(tmp / "masks" / f"{name}.csv", "\n".join(mask_rows) + "\n")
+    obj_rows = [HEADSET_HEADER]
+    for k, track in enumerate(truth.extras["objects"].values()):
+        world = apply_rigid(t_wc, track[:, None, :])[:, 0]
+        for i in range(n):
+            obj_rows.append(
+                ",".join(
+                    [str(100000 + k), str(int(rgb_ts[i]))]
+                    + [repr(float(v)) for v in world[i]]
+                    + ["1.0", "0.0", "0.0", "0.0"]
+                )
+            )
+    _write_text(tmp / "dynamic_objects.csv", "\n".join(obj_rows) + "\n")
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+
+    frames = HandFrames(
+        t_s=(rgb_ts - rgb_ts[0]) / 1e9,
+        left_joints=np.where(vis["left"][..., None], full_cam["left"], np.nan).astype(np.float32),
+        right_joints=np.where(vis["right"][..., None], full_cam["right"], np.nan).astype(np.float32),
+        left_visible=vis["left"],
+        right_visible=vis["right"],
+        source_ts_ns=rgb_ts.astype(np.int64),
+    )
+    K = fisheye.pinhole_intrinsics(cam_model)
+    rec = truth.recording.model_copy(
+        update={
+            "task": None,
+            "environment": None,
+            "subject": native_id.split("_")[0],
+            "fps": float(1e9 / np.median(np.diff(rgb_ts))),
+            "intrinsics": [float(v) for v in K.reshape(-1)],
+            "camera_model": json.dumps(cam_model),
+            "raw_uri": str(final),
+        }
+    )
+    extras = dict(truth.extras)
+    extras.update(
+        {
+            "camera_to_world": t_wc,
+            "T_device_camera": t_dc,
+            "objects_world": True,
+            "generated_primitives": truth.primitives,
+        }
+    )
+    return RecordingData(rec, frames, [], extras)
+
+
+def write_no_gt_sequence(out_dir: Path) -> None:
+    """A test-split sequence: metadata says no hand ground truth; only the headset trajectory."""
+    folder = out_dir / NO_GT_SEQUENCE
+    folder.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "gt_available_status": {
+            "mano_hand_pose_gt": False,
+            "umetrack_hand_pose_gt": False,
+            "object_pose_gt": False,
+        },
+        "headset": "Aria",
+        "participant_id": NO_GT_SEQUENCE.split("_")[0],
+        "recording_name": NO_GT_SEQUENCE,
+    }
+    (folder / "metadata.json").write_text(json.dumps(meta))
+    (folder / "headset_trajectory.csv").write_text(
+        HEADSET_HEADER + "\n5411364721403,1,0.0,0.0,0.0,1.0,0.0,0.0,0.0\n"
+    )
+
+
+def write_samples(
+    out_dir: Path, seed: int = 0, num_recordings: int | None = None, duration_s: float = 4.0, **kw: Any
+) -> list[RecordingData]:
+    """Write HOT3D sequences under out_dir and return their camera-frame truth (readable ones only)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    specs = (
+        SEQUENCES
+        if num_recordings is None
+        else [SEQUENCES[i % len(SEQUENCES)] for i in range(num_recordings)]
+    )
+    truths = []
+    for k, (native_id, gen_kw, quirks) in enumerate(specs):
+        nid = native_id if k < len(SEQUENCES) else f"{native_id[:-2]}{k:02d}"
+        truths.append(write_sequence(out_dir, nid, seed + 101 * k, duration_s, {**gen_kw, **kw}, quirks))
+    write_no_gt_sequence(out_dir)
+    return truths
