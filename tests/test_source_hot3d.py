@@ -1,0 +1,411 @@
+"""HOT3D reader: the real sample sequence, round trips through the sample writer, classic mistakes, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from openego_assets.errors import ReaderError
+from openego_assets.samples import get_writer
+from openego_assets.sources import get_reader, hot3d
+from openego_assets.transforms import fisheye, umetrack
+from openego_assets.transforms.geometry import quat_wxyz_to_matrix, quat_xyzw_to_matrix, rigid
+from schemas.joints import bone_lengths, reference_bone_lengths
+
+REAL = Path("/work/shared/fixtures/real/hot3d")
+REAL_SEQ = REAL / "P0003_c701bd11"
+TOL_M = 1e-4  # 0.1 mm
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _rgb_boxes(folder: Path) -> dict[tuple[int, int], tuple[float, float, float, float] | None]:
+    out = {}
+    with (folder / "box2d_hands.csv").open() as f:
+        for row in csv.DictReader(f):
+            if row["stream_id"] != "214-1":
+                continue
+            key = (int(row["timestamp[ns]"]), int(row["hand_index"]))
+            vals = [row[k] for k in ("x_min[pixel]", "x_max[pixel]", "y_min[pixel]", "y_max[pixel]")]
+            out[key] = None if vals[0] == "" else tuple(float(v) for v in vals)
+    return out
+
+
+def real_sequence_problems(data, folder: Path = REAL_SEQ, margin_px: float = 2.0) -> list[str]:
+    """Independent checks of a read HOT3D sequence; empty when all hold."""
+    problems = []
+    boxes = _rgb_boxes(folder)
+    rgb_ts = np.array(sorted({k[0] for k in boxes}), np.int64)
+    if not np.array_equal(data.frames.source_ts_ns, rgb_ts):
+        problems.append("frames are not the RGB stream's timestamps")
+    ref = reference_bone_lengths()
+    cam = json.loads(data.recording.camera_model)
+    checked = 0
+    for hand_index, hand in enumerate(("left", "right")):
+        j, v = data.frames.joints(hand), data.frames.visible(hand)
+        if not v.any():
+            problems.append(f"{hand} hand never visible")
+            continue
+        if (j[..., 2][v] <= 0).any():
+            problems.append(f"{hand}: joints behind the camera")
+        full = v.all(axis=1) | (v.sum(axis=1) == 20)
+        ratio = bone_lengths(j[full].astype(np.float64)) / ref
+        ratio = ratio[np.isfinite(ratio)]
+        if ratio.size == 0 or ratio.min() < 0.5 or ratio.max() > 1.6:
+            problems.append(
+                f"{hand}: bone lengths {ratio.min() if ratio.size else None}..{ratio.max() if ratio.size else None} x reference"
+            )
+        for i, ts in enumerate(data.frames.source_ts_ns):
+            box = boxes.get((int(ts), hand_index))
+            if box is None or not v[i].any():
+                continue
+            uv = fisheye.project_points(j[i][v[i]], cam)
+            x0, x1, y0, y1 = box
+            inside = (
+                (uv[:, 0] >= x0 - margin_px)
+                & (uv[:, 0] <= x1 + margin_px)
+                & (uv[:, 1] >= y0 - margin_px)
+                & (uv[:, 1] <= y1 + margin_px)
+            )
+            checked += 1
+            if not inside.all():
+                problems.append(
+                    f"{hand} frame {i}: {int((~inside).sum())} joints project outside the RGB box"
+                )
+                break
+    if checked == 0:
+        problems.append("no frame could be checked against box2d_hands.csv")
+    return problems
+
+
+def round_trip_problems(got, truth) -> list[str]:
+    problems = []
+    if not np.array_equal(got.frames.source_ts_ns, truth.frames.source_ts_ns):
+        problems.append("source_ts_ns differ")
+    for hand in ("left", "right"):
+        a, b = got.frames.visible(hand), truth.frames.visible(hand)
+        if a.shape != b.shape or not np.array_equal(a, b):
+            problems.append(
+                f"{hand} masks differ in {int((a != b).sum()) if a.shape == b.shape else 'shape'}"
+            )
+            continue
+        if a.any():
+            err = float(np.abs(got.frames.joints(hand)[a] - truth.frames.joints(hand)[a]).max())
+            if err > TOL_M:
+                problems.append(f"{hand} joints off by {err * 1000:.2f} mm")
+    return problems
+
+
+@pytest.fixture(scope="module")
+def samples(tmp_path_factory):
+    out = tmp_path_factory.mktemp("hot3d")
+    truths = get_writer("hot3d")(out, seed=3, duration_s=2.0)
+    return out, {t.recording.native_id: t for t in truths}
+
+
+def _read_all(root: Path, **options):
+    reader = get_reader("hot3d", **options)
+    return {ref.native_id: reader.read(ref) for ref in reader.discover(root)}
+
+
+# --- camera model and hand model --------------------------------------------------------------
+
+
+def _fisheye_scalar(p, prm):
+    """FisheyeRadTanThinPrism written out term by term from the projectaria_tools header comment."""
+    f, cx, cy = prm[0], prm[1], prm[2]
+    k, (p0, p1), s = prm[3:9], prm[9:11], prm[11:15]
+    a, b = p[0] / p[2], p[1] / p[2]
+    r = math.hypot(a, b)
+    th = math.atan(r)
+    poly = th + sum(ki * th ** (2 * i + 3) for i, ki in enumerate(k))
+    xr, yr = poly * a / r, poly * b / r
+    rd2 = xr * xr + yr * yr
+    u = xr + (2 * xr * xr + rd2) * p0 + 2 * xr * yr * p1 + s[0] * rd2 + s[1] * rd2 * rd2
+    v = yr + (2 * yr * yr + rd2) * p1 + 2 * xr * yr * p0 + s[2] * rd2 + s[3] * rd2 * rd2
+    return f * u + cx, f * v + cy
+
+
+def test_fisheye_matches_formula_and_handles_axis_and_behind():
+    from openego_assets.samples.hot3d import ARIA_RGB_PARAMS
+
+    model = fisheye.camera_model_dict(ARIA_RGB_PARAMS, 1408, 1408, "camera-rgb")
+    json.dumps(model)  # stored as JSON in Recording.camera_model
+    pts = np.array([[0.1, -0.05, 0.4], [-0.3, 0.2, 0.5], [0.02, 0.3, 0.35]])
+    uv = fisheye.project_points(pts, model)
+    for p, q in zip(pts, uv, strict=True):
+        assert np.allclose(q, _fisheye_scalar(p, ARIA_RGB_PARAMS), atol=1e-9)
+    on_axis = fisheye.project_points(np.array([0.0, 0.0, 1.0]), model)
+    assert np.allclose(on_axis, [model["cx"], model["cy"]])
+    assert np.isnan(fisheye.project_points(np.array([0.1, 0.0, -0.5]), model)).all()
+    assert not fisheye.in_image(np.array([0.1, 0.0, -0.5]), model)
+    # 16-parameter form (fx != fy) keeps both focal lengths.
+    m16 = fisheye.camera_model_dict([500.0, 510.0, 320.0, 240.0] + [0.0] * 12, 640, 480)
+    assert np.allclose(
+        fisheye.project_points(np.array([0.0, 0.1, 1.0]), m16)[1], 240.0 + 510.0 * math.atan(0.1)
+    )
+
+
+def _fk_reference(model: dict, angles: np.ndarray, wrist: np.ndarray, right: bool) -> np.ndarray:
+    """Per-joint loop version of HOT3D's skin_landmarks, written independently of transforms.umetrack."""
+    axes = np.array(model["joint_rotation_axes"], float)
+    rest = np.array(model["joint_rest_positions"], float) / 1000.0
+    lm = np.array(model["landmark_rest_positions"], float) / 1000.0
+    idx = np.array(model["landmark_rest_bone_indices"], int)
+    w8 = np.array(model["landmark_rest_bone_weights"], float)
+    wr = wrist.copy()
+    if right:
+        wr[:, 0] *= -1
+    frames = [wr, wr]
+    for finger in range(5):
+        m = wr
+        chain = []
+        for j in range(4 * finger, 4 * finger + 4):
+            rv = axes[j] * angles[j]
+            th = np.linalg.norm(rv)
+            kx = np.zeros((3, 3)) if th == 0 else np.cross(np.eye(3), rv / th)
+            r = np.eye(3) + math.sin(th) * kx + (1 - math.cos(th)) * kx @ kx
+            local = np.eye(4)
+            local[:3, :3] = r
+            local[:3, 3] = rest[j] - r @ rest[j]
+            m = m @ local
+            chain.append(m)
+        frames += chain[1:]
+    out = np.zeros((21, 3))
+    for li in range(21):
+        for bi, wi in zip(idx[li], w8[li], strict=True):
+            out[li] += wi * (frames[bi] @ np.append(lm[li], 1.0))[:3]
+    return out
+
+
+def test_umetrack_fk_matches_reference_loop_on_real_profile():
+    model = json.loads((REAL_SEQ / "umetrack_hand_user_profile.json").read_text())["hand_model"]
+    profile = umetrack.UmeTrackProfile.from_json(model)
+    entries = [
+        json.loads(line)
+        for line in (REAL_SEQ / "umetrack_hand_pose_trajectory.jsonl").read_text().splitlines()[:6]
+    ]
+    for key, right in (("0", False), ("1", True)):
+        hands = [e["hand_poses"][key] for e in entries]
+        wrists = np.stack(
+            [
+                rigid(
+                    quat_wxyz_to_matrix(np.array(h["wrist_xform"]["q_wxyz"])),
+                    np.array(h["wrist_xform"]["t_xyz"]),
+                )
+                for h in hands
+            ]
+        )
+        angles = np.array([h["joint_angles"] for h in hands])
+        got = umetrack.landmarks(profile, angles, wrists, right)
+        for i in range(len(hands)):
+            assert np.allclose(got[i], _fk_reference(model, angles[i], wrists[i], right), atol=1e-12)
+        # Bones are rigid: the same lengths in every pose.
+        j = umetrack.mano21(profile, angles, wrists, right)
+        bl = bone_lengths(j)
+        assert np.allclose(bl, bl[0], atol=1e-9)
+    # At zero angles and identity wrist the landmarks are the rest landmarks (mm -> m).
+    zero = umetrack.landmarks(profile, np.zeros((1, 22)), np.eye(4)[None], False)[0]
+    assert np.allclose(zero, np.array(model["landmark_rest_positions"]) / 1000.0)
+
+
+# --- the real sequence ---------------------------------------------------------------------------
+
+
+def test_real_sequence_ingests_on_rgb_frames_inside_boxes():
+    reader = get_reader("hot3d")
+    refs = list(reader.discover(REAL))
+    assert [r.native_id for r in refs] == ["P0003_c701bd11"]
+    data = reader.read(refs[0])
+    assert data.recording.recording_id == "hot3d/P0003_c701bd11"
+    assert len(data.frames) == 34  # RGB frames only; the hand file holds 67 entries of three streams
+    assert real_sequence_problems(data) == []
+    cam = json.loads(data.recording.camera_model)
+    assert cam["model"] == "FisheyeRadTanThinPrism" and cam["label"] == "camera-rgb" and len(cam["k"]) == 6
+    assert (data.recording.width, data.recording.height) == (1408, 1408)
+    assert 29.5 < data.recording.fps < 30.5
+    assert np.all(np.diff(data.frames.t_s) > 0.03)
+    assert data.frames.left_visible.all() and data.frames.right_visible.all()
+
+
+def test_real_sequence_thumb_cmc_branches():
+    ref = next(get_reader("hot3d").discover(REAL))
+    model = get_reader("hot3d", thumb_cmc="model").read(ref)
+    hidden = get_reader("hot3d", thumb_cmc="invisible").read(ref)
+    for hand in ("left", "right"):
+        cmc_m = model.frames.joints(hand)[:, 1]
+        assert model.frames.visible(hand)[:, 1].all() and np.isfinite(cmc_m).all()
+        assert (
+            np.isnan(hidden.frames.joints(hand)[:, 1]).all() and not hidden.frames.visible(hand)[:, 1].any()
+        )
+        # The recovered CMC is no other joint: it lies between the wrist and the thumb MCP.
+        j = model.frames.joints(hand).astype(np.float64)
+        for k in (0, 2, 3, 4, 5):
+            assert np.linalg.norm(cmc_m - j[:, k], axis=-1).min() > 0.015
+        d_w = np.linalg.norm(cmc_m - j[:, 0], axis=-1)
+        d_m = np.linalg.norm(j[:, 2] - cmc_m, axis=-1)
+        assert np.all((d_w > 0.02) & (d_w < 0.07) & (d_m > 0.02) & (d_m < 0.06))
+        # Every other joint is identical between the branches.
+        assert np.array_equal(
+            np.delete(hidden.frames.joints(hand), 1, axis=1), np.delete(model.frames.joints(hand), 1, axis=1)
+        )
+
+
+# Deliberately wrong variants of the chain; each must be caught by the checks above.
+def _swap_hands(mp):
+    mp.setattr(hot3d, "HAND_KEYS", {"left": "1", "right": "0"})
+
+
+def _finger_shift(mp):
+    m = list(umetrack.LANDMARK_FOR_JOINT)
+    for base in (5, 9, 13, 17):  # every finger one joint toward the palm
+        m[base : base + 4] = [5, *umetrack.LANDMARK_FOR_JOINT[base : base + 3]]
+    mp.setattr(umetrack, "LANDMARK_FOR_JOINT", tuple(m))
+
+
+MISTAKES = {
+    "world_frame_as_camera": lambda mp: mp.setattr(
+        hot3d, "apply_rigid", lambda m, p: np.asarray(p, np.float64)
+    ),
+    "inverted_extrinsics": lambda mp: mp.setattr(hot3d, "invert_rigid", lambda m: np.asarray(m, np.float64)),
+    "left_right_swapped": _swap_hands,
+    "finger_shifted_by_one": _finger_shift,
+    "quaternion_xyzw": lambda mp: mp.setattr(hot3d, "quat_wxyz_to_matrix", quat_xyzw_to_matrix),
+    "millimetres_as_metres": lambda mp: mp.setattr(umetrack, "MM_TO_M", 1.0),
+    "slam_stream_frames": lambda mp: mp.setattr(hot3d, "DEFAULT_STREAM", {"Aria": "1201-1"}),
+}
+
+
+@pytest.mark.parametrize("mistake", sorted(MISTAKES))
+def test_real_sequence_checks_catch_mistake(mistake, monkeypatch):
+    MISTAKES[mistake](monkeypatch)
+    reader = hot3d.HOT3DReader(visibility="tracked")  # keep every joint, so no mistake hides behind the mask
+    data = reader.read(next(reader.discover(REAL)))
+    assert real_sequence_problems(data) != []
+
+
+# --- synthetic round trips -----------------------------------------------------------------------
+
+
+def test_round_trip_visible_joints_and_masks(samples):
+    root, truths = samples
+    got = _read_all(root)
+    assert sorted(got) == sorted(truths)  # the no-ground-truth test sequence is skipped
+    assert hot3d.HOT3DReader.name == "hot3d"
+    for nid, truth in truths.items():
+        assert round_trip_problems(got[nid], truth) == [], nid
+        assert got[nid].recording.camera_model == truth.recording.camera_model
+    absent = truths["P0009_5e6f7a8b"]
+    assert not absent.frames.left_visible.any() and absent.frames.right_visible.any()
+    both = truths["P0001_a1b2c3d4"].frames
+    assert both.left_visible.any() and both.right_visible.any()
+    assert (~both.left_visible.any(axis=1)).any() or (
+        ~both.right_visible.any(axis=1)
+    ).any()  # dropouts encoded
+
+
+def test_round_trip_option_branches(samples):
+    root, truths = samples
+    hidden = _read_all(root, thumb_cmc="invisible")
+    tracked = _read_all(root, visibility="tracked")
+    for nid, truth in truths.items():
+        for hand in ("left", "right"):
+            v = hidden[nid].frames.visible(hand)
+            assert not v[:, 1].any() and np.isnan(hidden[nid].frames.joints(hand)[:, 1]).all()
+            assert np.array_equal(np.delete(v, 1, axis=1), np.delete(truth.frames.visible(hand), 1, axis=1))
+            tracked_rows = tracked[nid].frames.visible(hand).all(axis=1)
+            assert np.array_equal(tracked_rows, truth.frames.visible(hand).any(axis=1))
+            full = truth.extras[f"{hand}_joints_full"][tracked_rows]
+            if tracked_rows.any():
+                assert np.abs(tracked[nid].frames.joints(hand)[tracked_rows] - full).max() < TOL_M
+
+
+@pytest.mark.parametrize("mistake", sorted(MISTAKES))
+def test_round_trip_catches_mistake(mistake, samples, monkeypatch):
+    root, truths = samples
+    MISTAKES[mistake](monkeypatch)
+    reader = hot3d.HOT3DReader()
+    ref = next(r for r in reader.discover(root) if r.native_id == "P0001_a1b2c3d4")
+    try:
+        got = reader.read(ref)
+    except (ReaderError, ValueError):
+        return  # refusing to read is also a catch
+    assert round_trip_problems(got, truths["P0001_a1b2c3d4"]) != []
+
+
+# --- bad input ----------------------------------------------------------------------------------
+
+
+def _copy(samples, tmp_path) -> Path:
+    root, _ = samples
+    dst = tmp_path / "P0001_a1b2c3d4"
+    shutil.copytree(root / "P0001_a1b2c3d4", dst)
+    return dst
+
+
+def _read_one(folder: Path):
+    reader = get_reader("hot3d")
+    return reader.read(next(reader.discover(folder)))
+
+
+def test_truncated_hand_file_names_file_and_line(samples, tmp_path):
+    seq = _copy(samples, tmp_path)
+    path = seq / "umetrack_hand_pose_trajectory.jsonl"
+    text = path.read_text()
+    path.write_text(text[: len(text) // 2])
+    with pytest.raises(ReaderError) as e:
+        _read_one(seq)
+    assert e.value.file == str(path) and "line" in e.value.reason
+
+
+def test_headset_wrong_column_count(samples, tmp_path):
+    seq = _copy(samples, tmp_path)
+    path = seq / "headset_trajectory.csv"
+    lines = path.read_text().splitlines()
+    lines[5] = ",".join(lines[5].split(",")[:-1])
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ReaderError) as e:
+        _read_one(seq)
+    assert e.value.file == str(path) and "line 6 has 8 columns" in e.value.reason
+
+
+def test_nan_pose_of_present_hand(samples, tmp_path):
+    seq = _copy(samples, tmp_path)
+    path = seq / "umetrack_hand_pose_trajectory.jsonl"
+    lines = path.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"0"' in line)
+    entry = json.loads(lines[k])
+    entry["hand_poses"]["0"]["wrist_xform"]["t_xyz"][1] = float("nan")
+    lines[k] = json.dumps(entry)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ReaderError) as e:
+        _read_one(seq)
+    assert e.value.file == str(path) and f"line {k + 1}" in e.value.reason and "not finite" in e.value.reason
+
+
+def test_missing_profile_and_calibration(samples, tmp_path):
+    seq = _copy(samples, tmp_path)
+    (seq / "umetrack_hand_user_profile.json").unlink()
+    with pytest.raises(ReaderError, match="profile is missing"):
+        _read_one(seq)
+    seq2 = tmp_path / "b" / "P0001_a1b2c3d4"
+    shutil.copytree(samples[0] / "P0001_a1b2c3d4", seq2)
+    shutil.rmtree(seq2 / "mps")
+    with pytest.raises(ReaderError, match="no calibration"):
+        _read_one(seq2)
+
+
+def test_frame_timestamps_fall_back_to_box_file(samples):
+    root, truths = samples
+    seq = root / "P0009_5e6f7a8b"
+    assert not (seq / "masks").exists()
+    ts, src = hot3d.read_stream_timestamps(seq, "214-1")
+    assert src.name == "box2d_hands.csv"
+    assert np.array_equal(ts, truths["P0009_5e6f7a8b"].frames.source_ts_ns)
