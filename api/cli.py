@@ -2,8 +2,103 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+DataDir = Annotated[Path, typer.Option("--data-dir", help="the platform's data directory")]
+
+
+def _licenses(data_dir: Path):
+    from api.index import ClipIndex, build_index
+
+    index = ClipIndex(build_index(data_dir))
+    try:
+        return index.licenses
+    finally:
+        index.close()
+
+
+def serve(
+    data_dir: DataDir = Path("data/demo"),
+    host: Annotated[str, typer.Option(help="address to listen on")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port")] = 8000,
+) -> None:
+    """Serve the query API (builds the serving index first if the warehouse changed)."""
+    import uvicorn
+
+    from api.main import create_app
+    from api.settings import ApiSettings
+
+    app = create_app(ApiSettings(data_dir=data_dir, host=host, port=port))
+    uvicorn.run(app, host=host, port=port, log_level="warning")
+
+
+keys_app = typer.Typer(help="API keys: create, list, revoke", no_args_is_help=True)
+
+
+@keys_app.command("create")
+def keys_create(
+    data_dir: DataDir,
+    name: Annotated[str, typer.Option(help="who the key is for")],
+    grant: Annotated[str, typer.Option(help="sources whose licenses the holder accepted: SRC[,SRC...]")],
+    commercial: Annotated[bool, typer.Option(help="refuse sources that forbid commercial use")] = False,
+) -> None:
+    """Create a key; prints it alone on the last line (it is stored only as a hash)."""
+    from api.keys import KeyStore, KeyStoreError
+
+    licenses = _licenses(data_dir)
+    try:
+        key, info = KeyStore.for_data_dir(data_dir).create(
+            name, grant.split(","), licenses, commercial=commercial
+        )
+    except KeyStoreError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    for g in info.grants:
+        typer.echo(f"granted {g.source}: accepted {g.license_id} at {g.accepted_at}")
+    typer.echo(f"key id {info.key_id} ({'commercial' if info.commercial else 'non-commercial'} use)")
+    typer.echo(key)
+
+
+@keys_app.command("list")
+def keys_list(data_dir: DataDir) -> None:
+    """Keys with their grants (never the keys themselves)."""
+    from api.keys import KeyStore
+
+    for k in KeyStore.for_data_dir(data_dir).list():
+        state = f"revoked {k.revoked_at}" if k.revoked else "active"
+        grants = ",".join(f"{g.source}({g.license_id})" for g in k.grants) or "-"
+        typer.echo(f"{k.key_id}\t{k.name}\t{state}\tcommercial={k.commercial}\t{grants}")
+
+
+@keys_app.command("revoke")
+def keys_revoke(
+    data_dir: DataDir, key_id: Annotated[str, typer.Argument(help="id from `keys list`")]
+) -> None:
+    """Revoke a key: it stops authenticating at once."""
+    from api.keys import KeyStore, KeyStoreError
+
+    try:
+        k = KeyStore.for_data_dir(data_dir).revoke(key_id)
+    except KeyStoreError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"revoked {k.key_id} ({k.name}) at {k.revoked_at}")
 
 
 def register(app: typer.Typer) -> None:
     """Add the API's commands to the main CLI."""
+    app.command("serve")(serve)
+    app.add_typer(keys_app, name="keys")
+
+
+def main() -> None:
+    app = typer.Typer(no_args_is_help=True)
+    register(app)
+    app()
+
+
+if __name__ == "__main__":
+    main()

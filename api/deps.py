@@ -1,0 +1,42 @@
+"""Typed FastAPI dependencies: the service, the caller's key, and what it may see."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, Security
+from fastapi.security import APIKeyHeader
+
+from api.gating import Access, access_for_key
+from api.keys import ApiKey
+from api.service import Service
+
+api_key_header = APIKeyHeader(
+    name="X-API-Key", auto_error=False, description="a key from `openego keys create`"
+)
+
+
+def get_service(request: Request) -> Service:
+    return request.app.state.service
+
+
+ServiceDep = Annotated[Service, Depends(get_service)]
+
+
+def get_key(service: ServiceDep, key: Annotated[str | None, Security(api_key_header)]) -> ApiKey:
+    if not key:
+        raise HTTPException(401, "missing X-API-Key header", headers={"WWW-Authenticate": "X-API-Key"})
+    found = service.keys.authenticate(key)
+    if found is None:
+        raise HTTPException(401, "unknown or revoked API key", headers={"WWW-Authenticate": "X-API-Key"})
+    return found
+
+
+KeyDep = Annotated[ApiKey, Depends(get_key)]
+
+
+def get_access(service: ServiceDep, key: KeyDep) -> Access:
+    return access_for_key(key, service.index.licenses)
+
+
+AccessDep = Annotated[Access, Depends(get_access)]

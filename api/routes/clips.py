@@ -1,0 +1,55 @@
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query
+
+from api.deps import AccessDep, ServiceDep
+from api.models import Clip, ClipsPage
+from api.query import MAX_CURSOR_CHARS, MAX_LIMIT, MAX_TASK_CHARS, MAX_TEXT_CHARS, ClipQuery, run_clip_query
+
+router = APIRouter(tags=["clips"])
+
+SourceParam = Literal["captaincook4d", "hoi4d", "holoassist", "egodex", "hot3d", "hocap"]
+ActorParam = Literal["left_hand", "right_hand", "both_hands", "person"]
+
+
+@router.get(
+    "/v1/clips",
+    response_model=ClipsPage,
+    summary="clips (primitive time spans) by task, actor, text or source",
+    description="Filters combine (AND). `text` is BM25 full-text search over primitive labels and "
+    "objects, with porter stemming; results are then ranked by score. Sources this key may not "
+    "see are left out and counted in `withheld`.",
+)
+def list_clips(
+    service: ServiceDep,
+    access: AccessDep,
+    task: Annotated[str | None, Query(max_length=MAX_TASK_CHARS, description="substring of the task")] = None,
+    actor: ActorParam | None = None,
+    text: Annotated[str | None, Query(max_length=MAX_TEXT_CHARS)] = None,
+    source: SourceParam | None = None,
+    commercial_use: Annotated[
+        bool | None, Query(description="only sources whose license allows (true) / forbids (false) it")
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = 50,
+    cursor: Annotated[str | None, Query(max_length=MAX_CURSOR_CHARS)] = None,
+) -> ClipsPage:
+    q = ClipQuery(task, actor, text, source, commercial_use, limit, cursor)
+    page = run_clip_query(service.index, access, q, max_limit=service.settings.max_limit)
+    items = [
+        Clip(
+            clip_id=r.clip_id,
+            recording_id=r.recording_id,
+            source=r.source,
+            task=r.task,
+            actor=r.actor,
+            label=r.label,
+            objects=list(r.objects),
+            t_start=r.t_start,
+            t_end=r.t_end,
+            score=r.score,
+        )
+        for r in page.items
+    ]
+    return ClipsPage(items=items, withheld=page.withheld, next_cursor=page.next_cursor)

@@ -1,0 +1,126 @@
+from __future__ import annotations
+
+import io
+import json
+from typing import Annotated, Literal
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from fastapi import APIRouter, Header, HTTPException, Query
+from fastapi import Path as PathParam
+from fastapi.responses import Response
+
+from api.deps import AccessDep, ServiceDep
+from api.frames import FRAME_COLUMNS, fixed_to_numpy
+from api.index import ClipRow
+from api.models import ClipJoints
+from schemas.joints import JOINT_NAMES, NUM_JOINTS
+
+router = APIRouter(tags=["joints"])
+
+ARROW_TYPE = "application/vnd.apache.arrow.stream"
+PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
+Format = Literal["json", "arrow", "parquet"]
+
+
+def choose_format(fmt: str | None, accept: str | None) -> str:
+    if fmt is not None:
+        return fmt
+    accept = (accept or "").lower()
+    if ARROW_TYPE in accept:
+        return "arrow"
+    if any(t in accept for t in PARQUET_TYPES):
+        return "parquet"
+    return "json"
+
+
+def _joints_json(clip: ClipRow, table: pa.Table) -> bytes:
+    """JSON with null for a joint that has no value (NaN is not JSON)."""
+    n = table.num_rows
+    lj = fixed_to_numpy(table["left_joints"], (NUM_JOINTS, 3), np.float32).astype(np.float64).round(6)
+    rj = fixed_to_numpy(table["right_joints"], (NUM_JOINTS, 3), np.float32).astype(np.float64).round(6)
+    lv = fixed_to_numpy(table["left_visible"], (NUM_JOINTS,), bool).tolist()
+    rv = fixed_to_numpy(table["right_visible"], (NUM_JOINTS,), bool).tolist()
+    fi = table["frame_index"].to_pylist()
+    ts = table["t_s"].to_pylist()
+    ljl, rjl = lj.tolist(), rj.tolist()
+    frames = [
+        {
+            "frame_index": fi[i],
+            "t_s": ts[i],
+            "left_joints": ljl[i],
+            "right_joints": rjl[i],
+            "left_visible": lv[i],
+            "right_visible": rv[i],
+        }
+        for i in range(n)
+    ]
+    # Only numbers and fixed keys are in `frames`, so replacing the non-JSON tokens is safe there.
+    body = json.dumps(frames, separators=(",", ":"))
+    body = body.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")
+    head = json.dumps(
+        {
+            "clip_id": clip.clip_id,
+            "recording_id": clip.recording_id,
+            "source": clip.source,
+            "t_start": clip.t_start,
+            "t_end": clip.t_end,
+            "joint_names": list(JOINT_NAMES),
+        },
+        separators=(",", ":"),
+    )
+    return (head[:-1] + ',"frames":' + body + "}").encode()
+
+
+def _with_meta(clip: ClipRow, table: pa.Table) -> pa.Table:
+    meta = {
+        "clip_id": clip.clip_id,
+        "recording_id": clip.recording_id,
+        "source": clip.source,
+        "t_start": repr(clip.t_start),
+        "t_end": repr(clip.t_end),
+        "joint_names": json.dumps(list(JOINT_NAMES)),
+        "frame": "camera (OpenCV: x right, y down, z forward), meters",
+    }
+    return table.replace_schema_metadata(meta)
+
+
+@router.get(
+    "/v1/clips/{clip_id}/joints",
+    response_model=ClipJoints,
+    summary="the clip's frames: both hands' 21 joints in the camera frame, with visibility",
+    description=f"JSON by default; Arrow IPC stream with `Accept: {ARROW_TYPE}` or `?format=arrow`, "
+    f"Parquet with `Accept: {PARQUET_TYPES[0]}` or `?format=parquet`. 403 when the clip's source is "
+    "not granted to this key, 404 for an unknown clip.",
+    responses={
+        200: {"content": {ARROW_TYPE: {}, PARQUET_TYPES[0]: {}}},
+        403: {"description": "source not granted"},
+        404: {"description": "unknown clip"},
+    },
+)
+def clip_joints(
+    service: ServiceDep,
+    access: AccessDep,
+    clip_id: Annotated[str, PathParam(max_length=1000)],
+    format: Annotated[Format | None, Query(description="overrides Accept")] = None,
+    accept: Annotated[str | None, Header(include_in_schema=False)] = None,
+) -> Response:
+    clip = service.index.clip(clip_id)
+    if clip is None:
+        raise HTTPException(404, "unknown clip")
+    if not access.can_see(clip.source):
+        raise HTTPException(403, f"source {clip.source}: {access.refused.get(clip.source, 'not granted')}")
+    table = service.frames.read(clip.source, clip.recording_id, clip.t_start, clip.t_end)
+    fmt = choose_format(format, accept)
+    if fmt == "arrow":
+        sink = pa.BufferOutputStream()
+        t = _with_meta(clip, table.select(FRAME_COLUMNS))
+        with pa.ipc.new_stream(sink, t.schema) as w:
+            w.write_table(t)
+        return Response(sink.getvalue().to_pybytes(), media_type=ARROW_TYPE)
+    if fmt == "parquet":
+        buf = io.BytesIO()
+        pq.write_table(_with_meta(clip, table.select(FRAME_COLUMNS)), buf, compression="zstd")
+        return Response(buf.getvalue(), media_type=PARQUET_TYPES[0])
+    return Response(_joints_json(clip, table), media_type="application/json")
