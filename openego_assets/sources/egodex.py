@@ -10,6 +10,7 @@ Facts and doubts: docs/sources/egodex.md.
 from __future__ import annotations
 
 import json
+import mmap
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -216,7 +217,7 @@ class EgoDexReader:
 
         cam_from_world = self._camera_from_world(cam)
         # One batched transform for all 42 joints of all frames.
-        p_cam = np.einsum("nij,nkj->nki", cam_from_world[:, :3, :3], world) + cam_from_world[:, None, :3, 3]
+        p_cam = world @ np.swapaxes(cam_from_world[:, :3, :3], 1, 2) + cam_from_world[:, None, :3, 3]
         finite = np.isfinite(p_cam).all(axis=-1)
         visible = finite if conf is None else finite & (conf > self.confidence_threshold)
         p_cam = np.where(visible[..., None], p_cam, np.nan).astype(np.float32)
@@ -284,43 +285,24 @@ class EgoDexReader:
 
     def _read_arrays(self, f: h5py.File, path: Path):
         """(camera (N,4,4), world joint positions (N,42,3), confidences (N,42) or None, attrs, K)."""
-        if "transforms" not in f or "camera" not in f["transforms"]:
-            raise ReaderError(path, "missing dataset transforms/camera")
-        tf = f["transforms"]
-        cam = np.asarray(tf["camera"][()], np.float64)
-        if cam.ndim != 3 or cam.shape[1:] != (4, 4):
-            raise ReaderError(path, f"transforms/camera has shape {cam.shape}, expected (N, 4, 4)")
-        n = cam.shape[0]
-        world = np.empty((n, len(HAND_JOINTS), 3), np.float64)
-        buf = np.empty((n, 4, 4), np.float32)
-        for k, name in enumerate(HAND_JOINTS):
-            if name not in tf:
-                raise ReaderError(path, f"missing dataset transforms/{name}")
-            ds = tf[name]
-            if ds.shape != (n, 4, 4):
-                raise ReaderError(path, f"transforms/{name} has shape {ds.shape}, expected ({n}, 4, 4)")
-            if ds.dtype == np.float32:
-                ds.read_direct(buf)
-                world[:, k] = buf[:, :3, 3]
-            else:
-                world[:, k] = ds[()][:, :3, 3]
-        conf = None
-        if "confidences" in f:
-            cg = f["confidences"]
-            conf = np.empty((n, len(HAND_JOINTS)), np.float32)
+        with _DatasetReader(f, path) as rd:
+            cam = rd.read_any("transforms/camera", np.float64)
+            if cam.ndim != 3 or cam.shape[1:] != (4, 4):
+                raise ReaderError(path, f"transforms/camera has shape {cam.shape}, expected (N, 4, 4)")
+            n = cam.shape[0]
+            buf = np.empty((len(HAND_JOINTS), n, 4, 4), np.float32)
             for k, name in enumerate(HAND_JOINTS):
-                if name not in cg:
-                    raise ReaderError(path, f"confidences group lacks confidences/{name}")
-                ds = cg[name]
-                if ds.shape != (n,):
-                    raise ReaderError(path, f"confidences/{name} has shape {ds.shape}, expected ({n},)")
-                conf[:, k] = ds[()]
-        if "camera" in f and "intrinsic" in f["camera"]:
-            K = np.asarray(f["camera/intrinsic"][()], np.float64)
-            if K.shape != (3, 3) or not np.isfinite(K).all():
-                raise ReaderError(path, f"camera/intrinsic has shape {K.shape} or non-finite values")
-        else:
-            raise ReaderError(path, "missing dataset camera/intrinsic")
+                rd.read_into(f"transforms/{name}", buf[k])
+            world = buf[:, :, :3, 3].transpose(1, 0, 2).astype(np.float64)
+            conf = None
+            if "confidences" in f:
+                cbuf = np.empty((len(HAND_JOINTS), n), np.float32)
+                for k, name in enumerate(HAND_JOINTS):
+                    rd.read_into(f"confidences/{name}", cbuf[k])
+                conf = cbuf.T
+            K = rd.read_any("camera/intrinsic", np.float64)
+        if K.shape != (3, 3) or not np.isfinite(K).all():
+            raise ReaderError(path, f"camera/intrinsic has shape {K.shape} or non-finite values")
         attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
         return cam, world, conf, attrs, K
 
@@ -334,6 +316,69 @@ class EgoDexReader:
         out[:, :3, :3] = rt
         out[:, :3, 3] = -np.einsum("nij,nj->ni", rt, cam[:, :3, 3])
         out[:, 3, 3] = 1.0
+        return out
+
+
+def _open_dataset(fid: h5py.h5f.FileID, key: str, path: Path) -> h5py.h5d.DatasetID:
+    try:
+        return h5py.h5d.open(fid, key.encode())
+    except (KeyError, ValueError) as e:
+        if not _exists(fid, key):
+            raise ReaderError(path, f"missing dataset {key}") from e
+        raise ReaderError(path, f"could not open dataset {key} (truncated?): {e}") from e
+
+
+def _exists(fid: h5py.h5f.FileID, key: str) -> bool:
+    """Whether every link on the way to `key` exists (H5Lexists fails on a missing parent)."""
+    root = h5py.h5g.open(fid, b"/")
+    parts = key.split("/")
+    return all(root.links.exists("/".join(parts[: i + 1]).encode()) for i in range(len(parts)))
+
+
+class _DatasetReader:
+    """Reads whole datasets, each once, as fast as HDF5 allows.
+
+    A contiguous, unfiltered little-endian dataset of the expected byte size is copied straight
+    from a memory map of the file at its offset (~15 us per dataset instead of ~60 us through
+    h5py); anything else (chunked, compressed, other dtype) goes through HDF5's own read.
+    """
+
+    def __init__(self, f: h5py.File, path: Path):
+        self.fid = f.id
+        self.path = path
+        self._dtype_ok: dict[str, bool] = {}
+        self._fh = open(path, "rb")  # noqa: SIM115 (closed in __exit__)
+        self._size = os.fstat(self._fh.fileno()).st_size
+        self._mm = mmap.mmap(self._fh.fileno(), 0, access=mmap.ACCESS_READ) if self._size else None
+
+    def __enter__(self) -> _DatasetReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._mm is not None:
+            self._mm.close()
+        self._fh.close()
+
+    def read_into(self, key: str, out: np.ndarray) -> None:
+        """Fill the C-contiguous `out` with dataset `key`, which must have out's shape."""
+        ds = _open_dataset(self.fid, key, self.path)
+        group = key.rsplit("/", 1)[0]
+        if group not in self._dtype_ok:  # one dtype check per group: ds.dtype costs as much as a read
+            self._dtype_ok[group] = ds.dtype == out.dtype and out.dtype.byteorder in "=<|"
+        offset = ds.get_offset() if self._dtype_ok[group] else None
+        if offset is not None and ds.get_storage_size() == out.nbytes:
+            if offset + out.nbytes > self._size:
+                raise ReaderError(self.path, f"{key} ends past the end of the file (truncated)")
+            out[...] = np.frombuffer(self._mm, out.dtype, out.size, offset).reshape(out.shape)
+            return
+        if ds.shape != out.shape:
+            raise ReaderError(self.path, f"{key} has shape {ds.shape}, expected {out.shape}")
+        ds.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+
+    def read_any(self, key: str, dtype) -> np.ndarray:
+        ds = _open_dataset(self.fid, key, self.path)
+        out = np.empty(ds.shape, dtype)
+        ds.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
         return out
 
 

@@ -21,6 +21,11 @@ def median_bone_length_m(joints: np.ndarray, visible: np.ndarray) -> float:
     both = visible[:, parents] & visible[:, children]
     if not both.any():
         return float("nan")
+    if len(joints) > 64:  # a sample of frames is enough to tell meters from millimeters
+        step = len(joints) // 64 + 1
+        joints, both = joints[::step], both[::step]
+        if not both.any():
+            return float("nan")
     lengths = np.linalg.norm(joints[:, children] - joints[:, parents], axis=-1)
     return float(np.median(lengths[both]))
 
