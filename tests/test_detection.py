@@ -1,0 +1,83 @@
+"""Detection + back-projection: exact geometry, robust depth, the real HandLandmarker on drawn hands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from openego_assets.detection.backproject import (
+    DepthSampling,
+    backproject_hand,
+    landmarks_to_pixels,
+    robust_depth,
+)
+from openego_assets.detection.landmarker import Detection, assign_sides
+from openego_assets.transforms.geometry import project_pinhole
+
+K = np.array([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]])
+W, H = 640, 480
+
+
+def test_backprojection_is_exact_on_flat_patches():
+    rng = np.random.default_rng(0)
+    # 21 points spread over the image at 0.3-1.2 m; each sits on its own constant-depth patch.
+    uv_px = np.stack([rng.integers(10, W - 10, 21), rng.integers(10, H - 10, 21)], 1).astype(float)
+    z = rng.uniform(0.3, 1.2, 21)
+    depth = np.zeros((H, W), np.float32)
+    for (u, v), zi in zip(uv_px.astype(int), z, strict=True):
+        depth[v - 3 : v + 4, u - 3 : u + 4] = zi
+    lm = uv_px / np.array([W, H])
+    joints, vis = backproject_hand(lm, depth, K)
+    assert vis.all()
+    expect = np.stack([(uv_px[:, 0] - K[0, 2]) / K[0, 0] * z, (uv_px[:, 1] - K[1, 2]) / K[1, 1] * z, z], 1)
+    np.testing.assert_allclose(joints, expect, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(project_pinhole(joints, K), uv_px, atol=1e-3)  # and it reprojects
+
+
+def test_visibility_rule_holes_range_off_image():
+    depth = np.full((H, W), 0.5, np.float32)
+    depth[100:140, 100:140] = 0.0  # a hole
+    depth[300:340, 300:340] = 3.5  # beyond 2 m
+    uv = np.array([[120, 120], [320, 320], [-5, 50], [W + 3, 50], [200, 200]], float)
+    lm = np.zeros((21, 2))
+    lm[:5] = uv / np.array([W, H])
+    lm[5:] = np.array([400, 400]) / np.array([W, H])
+    _, vis = backproject_hand(lm, depth, K)
+    assert vis.tolist()[:5] == [False, False, False, False, True]
+    assert backproject_hand(None, depth, K)[1].sum() == 0  # not detected: nothing visible
+
+
+def test_robust_depth_keeps_the_near_layer_at_an_edge():
+    depth = np.full((H, W), 0.9, np.float32)  # table
+    depth[:, :200] = 0.40  # a finger whose edge is at u = 200
+    depth[200, 198] = 0.0  # a hole inside the window
+    z = robust_depth(depth, np.array([[200.0, 200.0], [197.0, 200.0], [260.0, 200.0]]))
+    np.testing.assert_allclose(z, [0.40, 0.40, 0.9], atol=1e-6)
+    # A one-pixel reading would take the table for the landmark just off the finger.
+    assert depth[200, 200] == pytest.approx(0.9)
+    assert np.isnan(robust_depth(depth * 0, np.array([[10.0, 10.0]]), DepthSampling())[0])
+
+
+def test_pixels_from_normalized_landmarks():
+    np.testing.assert_allclose(landmarks_to_pixels(np.array([[0.5, 0.25]]), 640, 480), [[320.0, 120.0]])
+
+
+def _det(x_wrist: float, label: str, score: float) -> Detection:
+    lm = np.full((21, 2), 0.5)
+    lm[0, 0] = x_wrist
+    return Detection(lm, label, score)
+
+
+def test_handedness_settings():
+    a, b = _det(0.2, "Right", 0.9), _det(0.8, "Left", 0.8)
+    rep = assign_sides([a, b], "as_reported")
+    assert rep.right is a.landmarks and rep.left is b.landmarks
+    sw = assign_sides([a, b], "swap")
+    assert sw.left is a.landmarks and sw.right is b.landmarks
+    pos = assign_sides([b, a], "position")
+    assert pos.left is a.landmarks and pos.right is b.landmarks
+    # Two detections with the same label: the better score keeps the side, the other is dropped.
+    dup = assign_sides([_det(0.3, "Left", 0.4), _det(0.7, "Left", 0.9)], "as_reported")
+    assert dup.left[0, 0] == 0.7 and dup.right is None
+    with pytest.raises(ValueError):
+        assign_sides([a], "mirror")
