@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Security
+from fastapi.exceptions import RequestValidationError
 from fastapi.security import APIKeyHeader
 
 from api.gating import Access, access_for_key
@@ -40,3 +41,30 @@ def get_access(service: ServiceDep, key: KeyDep) -> Access:
 
 
 AccessDep = Annotated[Access, Depends(get_access)]
+
+
+def _query_names(dependant) -> list[str]:
+    names = [p.alias for p in dependant.query_params]
+    for sub in dependant.dependencies:
+        names += _query_names(sub)
+    return names
+
+
+def reject_unknown_query(request: Request) -> None:
+    """422 for a query parameter the route does not take: a typo must not silently widen a query."""
+    route = request.scope.get("route")
+    dependant = getattr(route, "dependant", None)
+    if dependant is None:
+        return
+    allowed = set(_query_names(dependant))
+    unknown = sorted(set(request.query_params.keys()) - allowed)
+    if unknown:
+        detail = [
+            {
+                "loc": ["query", name],
+                "msg": f"unknown query parameter; expected one of {sorted(allowed)}",
+                "type": "extra_forbidden",
+            }
+            for name in unknown
+        ]
+        raise RequestValidationError(detail)

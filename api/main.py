@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from api.deps import reject_unknown_query
 from api.models import ErrorBody
 from api.query import QueryError
 from api.routes import clips, health, joints, sources
@@ -25,6 +26,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         version="1.0",
         description="Clips of six egocentric hand datasets with per-source license gating. "
         "Send your key in `X-API-Key`.",
+        dependencies=[Depends(reject_unknown_query)],
     )
     app.state.service = Service(settings)
 

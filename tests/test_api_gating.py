@@ -303,6 +303,7 @@ def test_sql_recording_id_is_data_not_code(env):
         {"cursor": "x" * 10_000},
         {"text": "x" * 10_000},
         {"commercial_use": "maybe"},
+        {"actr": "left_hand"},  # a typo must not silently return everything
     ],
 )
 def test_hostile_input_gets_422(env, params):
