@@ -1,0 +1,339 @@
+"""HO-Cap reader, current release layout (meta.yaml): hands in the HoloLens PV camera frame.
+
+Layout: `<root>/calibration/{intrinsics,extrinsics,mano}/` beside `<root>/<subject>/<sequence>/`
+holding `meta.yaml`, `poses_pv.npy`, `poses_m.npy`, `poses_o.npy` and one folder per RealSense
+serial with `label_%06d.npz`.
+
+Keypoint path (default): `hand_joints_3d` (metres, that RealSense camera's frame) -> world with
+T_world_rs = inv(tag_1) @ extrinsics[serial] (each extrinsic a row-major 3x4 camera -> rs_master)
+-> PV camera with inv(T_world_pv); `poses_pv.npy` rows are x, y, z, w quaternion + translation.
+MANO path (`hand_source="mano"`, needs the user's MANO files): `poses_m.npy` (2, N, 51), row 0
+right, row 1 left: axis-angle root, 45 PCA coefficients over the full basis, translation; world
+frame. FK runs in world, then the points move to the camera (never the parameters).
+A side absent from `mano_sides`, or an all -1 row, is a missing hand.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import yaml
+
+from openego_assets.errors import ReaderError
+from openego_assets.licenses import license_id
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.sources.base import RecordingRef
+from openego_assets.transforms.geometry import (
+    apply_rigid,
+    invert_rigid,
+    project_pinhole,
+    quat_xyzw_to_matrix,
+    rigid,
+)
+from schemas.joints import NUM_JOINTS
+from schemas.records import Recording
+from schemas.sources import recording_id
+
+SOURCE = "hocap"
+FPS = 30.0  # frames are indexed, no timestamps are shipped
+POSES_M_ROW = {"right": 0, "left": 1}  # official loader: poses[0 if side == "right" else 1]
+# config/hocap_info.yaml object_descriptors (the ids seen in the public sample; others stay ids).
+OBJECT_NAMES = {
+    "G18_1": "green_tea_latte_mix",
+    "G18_2": "projector_remote",
+    "G18_3": "right_shoe",
+    "G18_4": "left_shoe",
+}
+
+
+def _yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ReaderError(path, "file is missing") from None
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ReaderError(path, f"cannot parse YAML: {e}") from None
+
+
+def _npy(path: Path, shape_tail: tuple[int, ...]) -> np.ndarray:
+    try:
+        a = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ReaderError(path, "file is missing") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise ReaderError(path, f"cannot read array: {e}; truncated file?") from None
+    if a.shape[-len(shape_tail) :] != shape_tail:
+        raise ReaderError(
+            path, f"array has shape {a.shape}, expected (..., {', '.join(map(str, shape_tail))})"
+        )
+    return np.asarray(a, np.float64)
+
+
+def _mat34(values: Any, path: Path, key: str) -> np.ndarray:
+    v = np.asarray(values, np.float64).reshape(-1)
+    if v.size != 12 or not np.isfinite(v).all():
+        raise ReaderError(path, f"extrinsics[{key}] must be 12 finite numbers (row-major 3x4), got {v.size}")
+    m = np.eye(4)
+    m[:3] = v.reshape(3, 4)
+    return m
+
+
+def missing_rows(a: np.ndarray) -> np.ndarray:
+    """Rows (over the last axes) that are the -1 'missing' sentinel."""
+    return np.all(a.reshape(a.shape[: a.ndim - 2] + (-1,)) == -1, axis=-1) if a.ndim >= 2 else np.all(a == -1)
+
+
+class HOCapReader:
+    """Reads HO-Cap sequences into HoloLens-PV-frame MANO-21 joints.
+
+    Options:
+      hand_source: "keypoints" (label_*.npz hand_joints_3d) or "mano" (poses_m.npy + MANO files).
+      mano_model_dir: folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (mano path only).
+      flat_hand_mean: MANO PCA poses are relative to the flat hand (first toolkit) or to hands_mean
+        (current toolkit, default False).
+      label_hand_order: first axis of hand_joints_3d follows "mano_sides" (default) or is always
+        ["right", "left"] ("right_left").
+      keypoint_serial: RealSense serial whose labels to use (default: the first serial with a label).
+      visibility: "tracked" (a hand's 21 joints whenever it has a value) or "in_image" (also inside
+        the PV image).
+    """
+
+    name: ClassVar[str] = SOURCE
+
+    def __init__(
+        self,
+        hand_source: str = "keypoints",
+        mano_model_dir: str | Path | None = None,
+        flat_hand_mean: bool = False,
+        label_hand_order: str = "mano_sides",
+        keypoint_serial: str | None = None,
+        visibility: str = "tracked",
+        calibration_dir: str | Path | None = None,
+    ):
+        if hand_source not in ("keypoints", "mano"):
+            raise ValueError(f"hand_source must be 'keypoints' or 'mano', got {hand_source!r}")
+        if label_hand_order not in ("mano_sides", "right_left"):
+            raise ValueError(
+                f"label_hand_order must be 'mano_sides' or 'right_left', got {label_hand_order!r}"
+            )
+        if visibility not in ("tracked", "in_image"):
+            raise ValueError(f"visibility must be 'tracked' or 'in_image', got {visibility!r}")
+        self.hand_source = hand_source
+        self.mano_model_dir = mano_model_dir
+        self.flat_hand_mean = bool(flat_hand_mean)
+        self.label_hand_order = label_hand_order
+        self.keypoint_serial = keypoint_serial
+        self.visibility = visibility
+        self.calibration_dir = Path(calibration_dir) if calibration_dir else None
+        self._mano_layers: dict[str, Any] = {}
+
+    def discover(self, root: Path) -> Iterator[RecordingRef]:
+        root = Path(root)
+        metas = [root / "meta.yaml"] if (root / "meta.yaml").is_file() else []
+        metas += sorted(root.glob("*/meta.yaml")) + sorted(root.glob("*/*/meta.yaml"))
+        for meta in metas:
+            seq = meta.parent
+            yield RecordingRef(SOURCE, f"{seq.parent.name}_{seq.name}", seq, {"meta": meta})
+
+    # --- calibration ---------------------------------------------------------------------------
+
+    def _calib(self, seq: Path) -> Path:
+        return self.calibration_dir or seq.parent.parent / "calibration"
+
+    def _world_from_rs(self, calib: Path, meta: dict[str, Any], serials: list[str]) -> dict[str, np.ndarray]:
+        path = calib / "extrinsics" / str(meta.get("extrinsics", ""))
+        data = _yaml(path)
+        try:
+            ext = data["extrinsics"]
+            tag_1 = _mat34(ext["tag_1"], path, "tag_1")
+        except (KeyError, TypeError):
+            raise ReaderError(path, "needs extrinsics: {<serial>: [12], tag_1: [12]}") from None
+        out = {}
+        for s in serials:
+            if s not in ext:
+                raise ReaderError(path, f"no extrinsics for RealSense {s}")
+            out[s] = np.linalg.inv(tag_1) @ _mat34(ext[s], path, s)
+        return out
+
+    def _pv_intrinsics(self, calib: Path, serial: str) -> tuple[np.ndarray, Path]:
+        path = calib / "intrinsics" / f"{serial}.yaml"
+        data = _yaml(path)
+        try:
+            c = data["color"]
+            K = np.array([[c["fx"], 0.0, c["ppx"]], [0.0, c["fy"], c["ppy"]], [0.0, 0.0, 1.0]], np.float64)
+        except (KeyError, TypeError):
+            raise ReaderError(path, "needs color: {fx, fy, ppx, ppy}") from None
+        return K, path
+
+    # --- hands ---------------------------------------------------------------------------------
+
+    def _keypoints_world(
+        self, seq: Path, meta: dict[str, Any], n: int, world_from_rs: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        sides = list(meta.get("mano_sides") or [])
+        order = sides if self.label_hand_order == "mano_sides" else ["right", "left"]
+        serials = [self.keypoint_serial] if self.keypoint_serial else list(world_from_rs)
+        out = {h: np.full((n, NUM_JOINTS, 3), np.nan) for h in ("left", "right")}
+        for i in range(n):
+            for s in serials:
+                path = seq / s / f"label_{i:06d}.npz"
+                if not path.is_file():
+                    continue
+                try:
+                    with np.load(path, allow_pickle=False) as z:
+                        kp = np.asarray(z["hand_joints_3d"], np.float64)
+                except KeyError:
+                    raise ReaderError(path, "label lacks hand_joints_3d") from None
+                except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+                    raise ReaderError(path, f"cannot read label: {e}; truncated file?") from None
+                if kp.ndim != 3 or kp.shape[1:] != (NUM_JOINTS, 3) or kp.shape[0] != len(order):
+                    raise ReaderError(
+                        path,
+                        f"hand_joints_3d has shape {kp.shape}, expected ({len(order)}, 21, 3) for hands {order}",
+                    )
+                for row, hand in enumerate(order):
+                    if hand not in sides or missing_rows(kp[row]):
+                        continue
+                    if not np.isfinite(kp[row]).all():
+                        raise ReaderError(path, f"{hand} hand row is neither -1 (missing) nor finite")
+                    out[hand][i] = apply_rigid(world_from_rs[s], kp[row])
+                break
+        return out
+
+    def _mano_layer(self, side: str):
+        if side not in self._mano_layers:
+            from openego_assets import mano
+
+            self._mano_layers[side] = mano.ManoLayer(
+                self.mano_model_dir, side, use_pca=False, flat_hand_mean=True, fingertips="manopth"
+            )
+            data = mano.load_mano_pickle(mano.model_file(self.mano_model_dir, side))
+            self._mano_layers[side + "_pca"] = (
+                np.asarray(data["hands_components"], np.float64),
+                np.asarray(data["hands_mean"], np.float64).reshape(-1),
+            )
+        return self._mano_layers[side], self._mano_layers[side + "_pca"]
+
+    def _mano_world(self, seq: Path, meta: dict[str, Any], n: int, calib: Path) -> dict[str, np.ndarray]:
+        path = seq / "poses_m.npy"
+        poses = _npy(path, (51,))
+        if poses.shape[:2] != (2, n):
+            raise ReaderError(path, f"array has shape {poses.shape}, expected (2, {n}, 51)")
+        betas_path = calib / "mano" / f"{meta.get('subject_id')}.yaml"
+        betas = np.asarray((_yaml(betas_path) or {}).get("betas", []), np.float64)
+        if betas.shape != (10,) or not np.isfinite(betas).all():
+            raise ReaderError(betas_path, f"betas must be 10 finite numbers, got shape {betas.shape}")
+        sides = list(meta.get("mano_sides") or [])
+        out = {h: np.full((n, NUM_JOINTS, 3), np.nan) for h in ("left", "right")}
+        for hand in sides:
+            p = poses[POSES_M_ROW[hand]]
+            ok = ~missing_rows(p[:, None, :])
+            bad = ok & ~np.isfinite(p).all(axis=1)
+            if bad.any():
+                raise ReaderError(
+                    path, f"{hand} hand frame {int(np.argmax(bad))} is neither -1 (missing) nor finite"
+                )
+            if not ok.any():
+                continue
+            layer, (components, mean) = self._mano_layer(hand)
+            # 45 PCA coefficients over the full basis -> axis-angle, relative to the flat hand.
+            aa = p[ok, 3:48] @ components[:45]
+            if not self.flat_hand_mean:
+                aa = aa + mean[None]
+            out[hand][ok] = layer.forward(p[ok, :3], aa, betas, p[ok, 48:51])
+        return out
+
+    # --- read ----------------------------------------------------------------------------------
+
+    def read(self, ref: RecordingRef) -> RecordingData:
+        seq = Path(ref.path)
+        meta_path = seq / "meta.yaml"
+        meta = _yaml(meta_path)
+        if not isinstance(meta, dict):
+            raise ReaderError(meta_path, "meta.yaml is not a mapping")
+        try:
+            n = int(meta["num_frames"])
+            serials = [str(s) for s in meta["realsense"]["serials"]]
+            hl = meta["hololens"]
+            hl_serial = str(hl["serial"])
+            width, height = int(hl["pv_width"]), int(hl["pv_height"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ReaderError(meta_path, f"missing or bad key {e}") from None
+        sides = list(meta.get("mano_sides") or [])
+        if any(s not in POSES_M_ROW for s in sides):
+            raise ReaderError(meta_path, f"mano_sides {sides} must name 'left'/'right'")
+        calib = self._calib(seq)
+        K, _ = self._pv_intrinsics(calib, hl_serial)
+
+        pv_path = seq / "poses_pv.npy"
+        pv = _npy(pv_path, (7,))
+        if pv.shape != (n, 7):
+            raise ReaderError(pv_path, f"array has shape {pv.shape}, expected ({n}, 7)")
+        qn = np.linalg.norm(pv[:, :4], axis=1)
+        pv_ok = np.isfinite(pv).all(axis=1) & ~missing_rows(pv[:, None, :]) & (np.abs(qn - 1.0) < 1e-3)
+        safe = np.where(pv_ok[:, None], pv, np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+        world_from_pv = rigid(quat_xyzw_to_matrix(safe[:, :4]), safe[:, 4:7])
+        pv_from_world = invert_rigid(world_from_pv)
+
+        if self.hand_source == "keypoints":
+            world = self._keypoints_world(seq, meta, n, self._world_from_rs(calib, meta, serials))
+        else:
+            world = self._mano_world(seq, meta, n, calib)
+        joints, visible = {}, {}
+        for hand in ("left", "right"):
+            cam = apply_rigid(pv_from_world, world[hand])
+            vis = np.isfinite(cam).all(axis=-1) & pv_ok[:, None]
+            if self.visibility == "in_image":
+                with np.errstate(invalid="ignore"):
+                    uv = project_pinhole(cam, K)
+                    vis &= (
+                        (cam[..., 2] > 0)
+                        & (uv[..., 0] >= 0)
+                        & (uv[..., 0] < width)
+                        & (uv[..., 1] >= 0)
+                        & (uv[..., 1] < height)
+                    )
+            cam[~vis] = np.nan
+            joints[hand], visible[hand] = cam.astype(np.float32), vis
+
+        frames = HandFrames(
+            t_s=np.arange(n, dtype=np.float64) / FPS,
+            left_joints=joints["left"],
+            right_joints=joints["right"],
+            left_visible=visible["left"],
+            right_visible=visible["right"],
+        )
+        object_ids = [str(o) for o in meta.get("object_ids") or []]
+        subject = meta.get("subject_id")
+        rec = Recording(
+            recording_id=recording_id(SOURCE, ref.native_id),
+            source=SOURCE,
+            native_id=ref.native_id,
+            task=f"task_{meta['task_id']}" if meta.get("task_id") is not None else None,
+            subject=str(subject) if subject is not None else None,
+            fps=FPS,
+            num_frames=n,
+            duration_s=n / FPS,
+            width=width,
+            height=height,
+            intrinsics=[float(v) for v in K.reshape(-1)],
+            camera_model=json.dumps({"model": "pinhole", "camera": f"hololens {hl_serial} PV"}),
+            raw_uri=str(seq),
+            license_id=license_id(SOURCE),
+        )
+        extras = {
+            "object_ids": object_ids,
+            "objects": [OBJECT_NAMES.get(o, o) for o in object_ids],
+            "mano_sides": sides,
+            "hand_source": self.hand_source,
+            "camera_to_world": world_from_pv,
+            "pv_pose_valid": pv_ok,
+        }
+        data = RecordingData(rec, frames, [], extras)
+        data.validate(str(meta_path))
+        return data
