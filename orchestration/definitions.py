@@ -7,13 +7,11 @@ import os
 from dagster import AssetSelection, Definitions, define_asset_job
 
 from orchestration.assets.ingestion import INGESTION_ASSETS
-from orchestration.partitions import source_partitions
 from orchestration.resources import ENV_CONFIG, ENV_DATA_DIR, OpenEgoResource
 
 ingest_job = define_asset_job(
     "ingest_sources",
     selection=AssetSelection.groups("ingestion"),
-    partitions_def=source_partitions,
     description="Read every configured root of a source into the warehouse (one run per source partition).",
 )
 

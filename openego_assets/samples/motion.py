@@ -187,6 +187,12 @@ def generate_recording(
         "right": np.array([0.12, 0.10, 0.42]) + rng.normal(0, 0.01, 3),
     }
 
+    grasp_offset = {}
+    for h in ("left", "right"):
+        g = np.array([0.85])
+        tips = np.einsum("tij,tkj->tki", hand_orientation(np.zeros(1), 0.15 * g - 0.05), hand_local_joints(g, scale, h))
+        grasp_offset[h] = tips[0, [4, 8, 12]].mean(axis=0)  # thumb, index and middle tips
+
     k = num_primitives or int(rng.integers(2, 9))
     k = int(np.clip(k, 1, max(1, int(duration_s // 1.2))))
     slot = duration_s / k
@@ -229,7 +235,8 @@ def generate_recording(
             ta, tg, tm, tr = (t0 + f * (t1 - t0) for f in (0.35, 0.5, 0.85, 1.0))
             for h in hands:
                 lateral = 0.0 if len(hands) == 1 else (-0.07 if h == "left" else 0.07)
-                off = np.array([lateral, -0.035, -0.085 * scale])  # wrist behind and above the grasp point
+                # Wrist placed so the closed fingertips, not the wrist, end at the object.
+                off = np.array([lateral, -0.01, 0.0]) - grasp_offset[h]
                 keys[h]["t"] += [t0, ta, tg, tm, tr]
                 keys[h]["p"] += [
                     keys[h]["p"][-1],

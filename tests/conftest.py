@@ -1,0 +1,34 @@
+"""Shared fixtures: the real fixtures folder, a written release sample, a Dagster-built warehouse."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def release_sample(tmp_path_factory) -> tuple[Path, dict]:
+    """Two demos per benchmark in the release layout (one with video each), and their truth by id."""
+    from openego_assets.samples.openego_release import write_samples
+
+    root = tmp_path_factory.mktemp("release")
+    truths = write_samples(root, seed=7, num_recordings=2, duration_s=6.0, video=True)
+    return root, {t.recording_id: t for t in truths}
+
+
+@pytest.fixture()
+def dagster_instance():
+    from dagster import DagsterInstance
+
+    with DagsterInstance.ephemeral() as inst:
+        yield inst
+
+
+@pytest.fixture(autouse=True)
+def _no_user_config(monkeypatch):
+    # Tests never pick up a developer's OPENEGO_* settings.
+    for var in ("OPENEGO_CONFIG", "OPENEGO_DATA_DIR"):
+        monkeypatch.delenv(var, raising=False)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")

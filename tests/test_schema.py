@@ -1,0 +1,87 @@
+import numpy as np
+import pyarrow as pa
+import pytest
+from pydantic import ValidationError
+
+from openego_assets import warehouse
+from openego_assets.errors import ReaderError
+from openego_assets.recording import HandFrames
+from schemas import JOINT_NAMES, TABLES
+from schemas.joints import BONES, FINGER_CHAINS, bone_lengths, reference_bone_lengths
+from schemas.records import Primitive, Recording
+
+
+def test_joint_order_is_canonical_mano21():
+    assert len(JOINT_NAMES) == 21
+    assert JOINT_NAMES[:5] == ("wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip")
+    assert JOINT_NAMES[5:9] == ("index_mcp", "index_pip", "index_dip", "index_tip")
+    assert JOINT_NAMES[-1] == "little_tip"
+    assert FINGER_CHAINS["little"] == (17, 18, 19, 20)
+    assert len(BONES) == 20
+
+
+def test_hand_frames_schema_is_21x3_float32():
+    t = TABLES["hand_frames"].field("left_joints").type
+    assert pa.types.is_fixed_size_list(t) and t.list_size == 21
+    assert t.value_type.list_size == 3 and t.value_type.value_type == pa.float32()
+
+
+def test_records_reject_unknown_source_actor_and_bad_intrinsics():
+    with pytest.raises(ValidationError, match="unknown source"):
+        Recording(
+            recording_id="x/1",
+            source="x",
+            native_id="1",
+            fps=30,
+            num_frames=1,
+            duration_s=0.1,
+            license_id="l",
+        )
+    with pytest.raises(ValidationError, match="9 values"):
+        Recording(
+            recording_id="hocap/1",
+            source="hocap",
+            native_id="1",
+            fps=30,
+            num_frames=1,
+            duration_s=0.1,
+            license_id="l",
+            intrinsics=[1.0] * 8,
+        )
+    with pytest.raises(ValidationError, match="unknown actor"):
+        Primitive(
+            primitive_id="p",
+            recording_id="hocap/1",
+            t_start=0,
+            t_end=1,
+            actor="robot",
+            label="x",
+            origin="native",
+        )
+
+
+def test_visible_joint_must_be_finite():
+    f = HandFrames.empty(3, 30.0)
+    f.left_visible[1, 4] = True  # marked visible but NaN
+    with pytest.raises(ReaderError, match="left joint 4 of frame 1"):
+        f.validate("some/file.hdf5")
+
+
+def test_hand_frames_arrow_round_trip_keeps_nan_and_masks():
+    rng = np.random.default_rng(0)
+    f = HandFrames.empty(5, 15.0)
+    f.right_joints[:] = rng.normal(size=(5, 21, 3)).astype(np.float32)
+    f.right_visible[:] = True
+    f.right_visible[2, 7] = False
+    f.source_ts_ns = np.arange(5, dtype=np.int64) * 66_666_667
+    back = warehouse.hand_frames_from_arrow(warehouse.hand_frames_to_arrow("hocap/x", f))
+    np.testing.assert_array_equal(back.right_joints, f.right_joints)
+    assert np.isnan(back.left_joints).all() and not back.left_visible.any()
+    np.testing.assert_array_equal(back.right_visible, f.right_visible)
+    np.testing.assert_array_equal(back.source_ts_ns, f.source_ts_ns)
+
+
+def test_reference_bones_are_anatomical():
+    ref = reference_bone_lengths()
+    assert ref.shape == (20,) and (ref > 0.015).all() and (ref < 0.1).all()
+    assert bone_lengths(np.zeros((21, 3))).shape == (20,)
