@@ -103,6 +103,9 @@ def test_round_trip_joints_within_0_1_mm_masks_exact(sample, read_all):
     # The awkward cases really are in the sample.
     assert not truths["part1/add_remove_lid/0"].frames.left_visible.any()  # absent hand
     assert read_all["part1/basic_pick_place/1"].extras["has_confidences"] is False
+    with h5py.File(_ref(sample[0], "part1/add_remove_lid/0").path, "r") as f:
+        assert np.isnan(f["transforms/rightHand"][()]).all(axis=(1, 2)).any()  # NaN rows
+        assert (f["confidences/leftHand"][()] < 0.5).all()
 
 
 def test_visible_joints_project_into_the_image(read_all):
@@ -332,3 +335,29 @@ def test_bad_release_annotation_raises_reader_error(sample, tmp_path):
     assert EgoDexReader(read_annotations=False).read(
         next(EgoDexReader(read_annotations=False).discover(tmp_path))
     )
+
+
+def test_chunked_compressed_file_reads_the_same(sample, tmp_path):
+    """Datasets that are not contiguous float32 go through HDF5's own read path."""
+    root, truths = sample
+    nid = "test/basic_pick_place/0"
+    src = _ref(root, nid).path
+    dst = tmp_path / f"{nid}.hdf5"
+    dst.parent.mkdir(parents=True)
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        b["camera/intrinsic"] = a["camera/intrinsic"][()]
+        for group in ("transforms", "confidences"):
+            for name, ds in a[group].items():
+                dtype = np.float64 if group == "confidences" else np.float32
+                b.create_dataset(
+                    f"{group}/{name}", data=ds[()].astype(dtype), compression="gzip", chunks=True
+                )
+    got = EgoDexReader(read_annotations=False).read(next(EgoDexReader().discover(tmp_path)))
+    truth = truths[nid]
+    for hand in ("left", "right"):
+        np.testing.assert_array_equal(got.frames.visible(hand), truth.frames.visible(hand))
+        assert (
+            _max_err(got.frames.joints(hand), truth.frames.joints(hand), truth.frames.visible(hand)) < TOL_M
+        )

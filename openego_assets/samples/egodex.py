@@ -171,6 +171,13 @@ def _write_hdf5(
     tmp.replace(path)
 
 
+def _lose_hand(truth: RecordingData, hand: str, start: int, length: int) -> None:
+    """Make sure the sample has a tracking loss: the hand invisible (NaN) for `length` frames."""
+    sel = slice(start, start + length)
+    truth.frames.visible(hand)[sel] = False
+    truth.frames.joints(hand)[sel] = np.nan
+
+
 def write_samples(
     out_dir: Path,
     seed: int = 0,
@@ -206,6 +213,8 @@ def write_samples(
             absent_hand="left" if variant == "absent_left_nan_rows" else None,
             origin=Origin.RELEASE,
         )
+        if variant == "absent_left_nan_rows":
+            _lose_hand(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
         K = egodex_intrinsics()
         truth.extras["K"] = K
         h5 = out_dir / split / folder / f"{ep}.hdf5"

@@ -1,0 +1,355 @@
+"""Tiny faithful HoloAssist sessions (`<session>/Export_py/...` + the annotation JSON) from known truth.
+
+The encoding is the exact inverse of sources/holoassist.py: a camera-frame (OpenCV) point p goes
+to the world as camera_to_world @ p, and the stored PV pose is camera_to_world with \\psi camera
+axes (psi_pose_from_opencv_camera_to_world), so PSI_TO_OPENCV @ inv(pose) @ p_world gives p back.
+Awkward cases real exports have: frames with IsActive 0 and 416 NaN, an absent hand, joints
+flagged invalid (some NaN, some with a stale finite pose), valid-but-not-tracked joints, a session
+without a video, one with only the 454x256 compressed video (K scaled), Verb/Noun lists,
+'none' adjectives, both spellings of the narration key, and a session missing from the labels.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from openego_assets.recording import RecordingData
+from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.render import render_frame, write_video
+from openego_assets.sources.holoassist import (
+    ANNOTATION_FILE,
+    DOTNET_TICKS_AT_UNIX_EPOCH,
+    MANO21_FROM_PSI,
+    NUM_PSI_JOINTS,
+    SOURCE,
+    action_label,
+    ticks_to_unix_ns,
+)
+from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.psi import psi_pose_from_opencv_camera_to_world
+from schemas.records import Primitive
+from schemas.sources import Origin, recording_id
+
+WIDTH, HEIGHT = 896, 504  # the PV camera (Video_pitchshift.mp4)
+COMPRESSED = (454, 256)  # Video_compress.mp4
+FPS = 30.0
+START_TICKS = DOTNET_TICKS_AT_UNIX_EPOCH + 16_600_000_000_000_000  # mid-2022, like real sessions
+TICKS_PER_FRAME = 333_333
+
+# (session, catalog task, taskType or None, variant)
+_SESSIONS = [
+    ("R900-1Jan-GoPro", "fix a shelf", "setup gopro", "pitchshift"),
+    ("z013-june-16-22-gopro", "make coffee", None, "absent_left_compress"),
+    ("R007-7July-DSLR", "tidy the desk", "setup camera", "unlabelled_no_video"),
+]
+
+_VERB_WORDS = (
+    ("picks up", "pick_up"),
+    ("places", "place"),
+    ("pushes", "push"),
+    ("lift", "lift"),
+    ("grasps", "grasp"),
+    ("looks at", "look_at"),
+)
+
+
+def _fmt(x: float) -> str:
+    """.NET round-trip ("G17"-like) text of a double; NaN as .NET writes it."""
+    return "NaN" if np.isnan(x) else repr(float(x))
+
+
+def _fmt_all(values: np.ndarray) -> list[str]:
+    return [("NaN" if v != v else repr(v)) for v in values.tolist()]
+
+
+def _write_lines(path: Path, rows: list[list[str]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join("\t".join(r) + "\n" for r in rows))
+    tmp.replace(path)
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def _psi_joints_cam(full: np.ndarray) -> np.ndarray:
+    """(T,26,3) camera-frame positions of the 26 \\psi joints from the MANO-21 truth."""
+    n = full.shape[0]
+    out = np.zeros((n, NUM_PSI_JOINTS, 3))
+    out[:, list(MANO21_FROM_PSI)] = full
+    wrist = full[:, 0]
+    out[:, 0] = 0.5 * (wrist + full[:, 9])  # Palm: centre of the palm
+    for f, psi_idx in enumerate((6, 11, 16, 21)):  # finger metacarpals, near the wrist
+        out[:, psi_idx] = wrist + 0.3 * (full[:, 5 + 4 * f] - wrist)
+    return out
+
+
+def _hand_rows(
+    truth: RecordingData, hand: str, c2w: np.ndarray, ticks: np.ndarray, rng: np.random.Generator
+) -> list[list[str]]:
+    n = len(truth.frames)
+    full = np.asarray(truth.extras[f"{hand}_joints_full"], np.float64)
+    vis21 = truth.frames.visible(hand)
+    cam = _psi_joints_cam(full)
+    world = np.einsum("nij,nkj->nki", c2w[:, :3, :3], cam) + c2w[:, None, :3, 3]
+    rot = _rotation(rng)
+    rows = []
+    for i in range(n):
+        active = bool(vis21[i].any())
+        valid = np.zeros(NUM_PSI_JOINTS, bool)
+        tracked = np.zeros(NUM_PSI_JOINTS, bool)
+        poses = np.full((NUM_PSI_JOINTS, 4, 4), np.nan)
+        if active:
+            valid[:] = True
+            valid[list(MANO21_FROM_PSI)] = vis21[i]
+            tracked[:] = valid
+            for j in range(NUM_PSI_JOINTS):
+                m = np.eye(4)
+                m[:3, :3] = c2w[i, :3, :3] @ rot
+                m[:3, 3] = world[i, j]
+                if valid[j] or rng.random() < 0.5:  # invalid joints: NaN or a stale finite pose
+                    poses[j] = m
+            # A few valid joints are inferred by the tracker, not observed.
+            inferred = rng.random(NUM_PSI_JOINTS) < 0.08
+            tracked &= ~inferred
+        rows.append(
+            [_fmt(truth.frames.t_s[i]), str(int(ticks[i])), str(int(active))]
+            + _fmt_all(poses.reshape(-1))
+            + [str(int(v)) for v in valid]
+            + [str(int(v)) for v in tracked]
+        )
+    return rows
+
+
+def _verb(label: str) -> str:
+    for words, verb in _VERB_WORDS:
+        if words in label:
+            return verb
+    return "handle"
+
+
+def _events(truth: RecordingData, variant: str) -> list[dict]:
+    events = []
+    for k, p in enumerate(truth.primitives):
+        noun = p.objects[0].replace(" ", "_") if p.objects else "none"
+        attrs = {
+            "Action Correctness": "Wrong action, corrected by performer" if k == 1 else "Correct Action",
+            "Incorrect Action Explanation": "none",
+            "Incorrect Action Corrected by": "none",
+            "Verb": [_verb(p.label)] if k == 0 else _verb(p.label),  # Verb may be a list
+            "Adjective": "small" if k == 1 else "none",
+            "Noun": [noun] if k % 2 == 0 else noun,
+            "adverbial": "none",
+        }
+        events.append(
+            {
+                "id": 10 + k,
+                "label": "Fine grained action",
+                "start": p.t_start,
+                "end": p.t_end,
+                "type": "range",
+                "attributes": attrs,
+            }
+        )
+    if truth.primitives:
+        t0, t1 = truth.primitives[0].t_start, truth.primitives[-1].t_end
+        events.append(
+            {
+                "id": 1,
+                "label": "Coarse grained action",
+                "start": t0,
+                "end": t1,
+                "type": "range",
+                "attributes": {
+                    "Action sentence": f"The student works on the task: {truth.recording.task}.",
+                    "Verb": "work",
+                    "Adjective": "none",
+                    "Noun": "task",
+                },
+            }
+        )
+    duration = truth.recording.duration_s
+    events.append(
+        {
+            "id": 2,
+            "label": "Conversation",
+            "start": 0.2,
+            "end": 0.9,
+            "type": "range",
+            "attributes": {
+                "Conversation Purpose": "instructor-start-conversation_correct the wrong action",
+                "Transcription": "try the other one",
+                "Transcription Confidence": "high",
+            },
+        }
+    )
+    narration_key = "Long-form description" if variant == "absent_left_compress" else "Long form description"
+    events.append(
+        {
+            "id": 3,
+            "label": "Narration",
+            "start": 0.0,
+            "end": duration,
+            "type": "range",
+            "attributes": {narration_key: f"The student does {truth.recording.task}."},
+        }
+    )
+    return events
+
+
+def _truth_primitives(truth: RecordingData, events: list[dict], rid: str) -> list[Primitive]:
+    out = []
+    for ev in events:
+        if ev["label"] == "Fine grained action":
+            label, objects = action_label(ev["attributes"])
+            pid = f"{rid}#fine{ev['id']}"
+        elif ev["label"] == "Coarse grained action":
+            label, objects = ev["attributes"]["Action sentence"], action_label(ev["attributes"])[1]
+            pid = f"{rid}#coarse{ev['id']}"
+        else:
+            continue
+        out.append(
+            Primitive(
+                primitive_id=pid,
+                recording_id=rid,
+                t_start=float(ev["start"]),
+                t_end=float(ev["end"]),
+                actor=infer_actor(truth.frames, float(ev["start"]), float(ev["end"])),
+                objects=objects,
+                label=label,
+                origin=Origin.NATIVE.value,
+            )
+        )
+    return out
+
+
+def _lose_hand(truth: RecordingData, hand: str, start: int, length: int) -> None:
+    """Make sure the sample has a tracking loss: the hand invisible (NaN) for `length` frames."""
+    sel = slice(start, start + length)
+    truth.frames.visible(hand)[sel] = False
+    truth.frames.joints(hand)[sel] = np.nan
+
+
+def write_samples(
+    out_dir: Path,
+    seed: int = 0,
+    num_recordings: int | None = None,
+    duration_s: float = 3.0,
+    render_video: bool = True,
+    **kw,
+) -> list[RecordingData]:
+    """Write HoloAssist sessions and the labels JSON under out_dir; return the camera-frame truth."""
+    out_dir = Path(out_dir)
+    count = len(_SESSIONS) if num_recordings is None else int(num_recordings)
+    labels: list[dict] = []
+    out: list[RecordingData] = []
+    for i in range(count):
+        session, task, task_type, variant = _SESSIONS[i % len(_SESSIONS)]
+        if i >= len(_SESSIONS):
+            session = f"{session}-{i // len(_SESSIONS)}"
+        rid = recording_id(SOURCE, session)
+        rng = np.random.default_rng([seed, i, 11])
+        truth = generate_recording(
+            SOURCE,
+            session,
+            seed=int(rng.integers(1 << 31)),
+            duration_s=duration_s,
+            fps=FPS,
+            width=WIDTH,
+            height=HEIGHT,
+            task=task,
+            num_primitives=3,
+            absent_hand="left" if variant == "absent_left_compress" else None,
+            origin=Origin.NATIVE,
+        )
+        if variant == "pitchshift":
+            _lose_hand(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
+        n = len(truth.frames)
+        export = out_dir / session / "Export_py"
+        c2w = np.asarray(truth.extras["camera_to_world"], np.float64)
+        ticks = START_TICKS + 10_000_000 * 3600 * i + TICKS_PER_FRAME * np.arange(n, dtype=np.int64)
+        pose = psi_pose_from_opencv_camera_to_world(c2w)
+        _write_lines(
+            export / "Video/Pose_sync.txt",
+            [
+                [_fmt(truth.frames.t_s[r]), str(int(ticks[r]))] + _fmt_all(pose[r].reshape(-1))
+                for r in range(n)
+            ],
+        )
+        for hand, name in (("left", "Left"), ("right", "Right")):
+            _write_lines(export / f"Hands/{name}_sync.txt", _hand_rows(truth, hand, c2w, ticks, rng))
+        K = np.asarray(truth.extras["K"], np.float64)
+        intr = (
+            list(K.reshape(-1))
+            + [0.0] * 6
+            + [0.0] * 2
+            + [K[0, 0], K[0, 0], K[1, 1], K[0, 2], K[1, 2], 1, WIDTH, HEIGHT]
+        )
+        _write_lines(
+            export / "Video/Intrinsics.txt", [[_fmt(v) if isinstance(v, float) else str(v) for v in intr]]
+        )
+        _write_lines(export / "Video/VideoMp4Timing.txt", [[str(int(ticks[0]))], [str(int(ticks[-1]))]])
+
+        width, height, K_video, video = WIDTH, HEIGHT, K, None
+        if variant == "absent_left_compress":
+            width, height = COMPRESSED
+            K_video = K * np.array([[width / WIDTH], [height / HEIGHT], [1.0]])
+        if render_video and variant != "unlabelled_no_video":
+            name = "Video_compress.mp4" if variant == "absent_left_compress" else "Video_pitchshift.mp4"
+            frames = []
+            for r in range(n):
+                objs = {nm: tr[r] for nm, tr in truth.extras["objects"].items()}
+                left = truth.extras["left_joints_full"][r] if truth.frames.left_visible[r].any() else None
+                right = truth.extras["right_joints_full"][r] if truth.frames.right_visible[r].any() else None
+                frames.append(render_frame(K_video, width, height, left, right, objs))
+            video = write_video(export / name, frames, FPS)
+        else:
+            width, height, K_video = WIDTH, HEIGHT, K
+
+        events = _events(truth, variant)
+        if variant != "unlabelled_no_video":
+            item = {
+                "video_name": session,
+                "videoMetadata": {"duration": {"seconds": truth.recording.duration_s}, "video": {"fps": FPS}},
+                "events": events,
+            }
+            if task_type:
+                item["taskType"] = task_type
+            labels.append(item)
+            primitives = _truth_primitives(truth, events, rid)
+        else:
+            primitives = []
+        truth.frames.source_ts_ns = ticks_to_unix_ns(ticks)
+        rec = truth.recording.model_copy(
+            update={
+                "task": task_type if variant != "unlabelled_no_video" else None,
+                "subject": None,
+                "environment": None,
+                "width": width,
+                "height": height,
+                "intrinsics": [float(v) for v in K_video.reshape(-1)],
+                "camera_model": json.dumps(
+                    {
+                        "model": "pinhole",
+                        "radial": [0.0] * 6,
+                        "tangential": [0.0] * 2,
+                        "closed_form_distorts": True,
+                    }
+                ),
+                "video_uri": str(video) if video else None,
+                "raw_uri": str(out_dir / session),
+            }
+        )
+        out.append(RecordingData(rec, truth.frames, primitives, extras=truth.extras | {"variant": variant}))
+    ann = out_dir / ANNOTATION_FILE
+    tmp = ann.with_name(ann.name + ".tmp")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp.write_text(json.dumps(labels, indent=1))
+    tmp.replace(ann)
+    return out

@@ -1,0 +1,380 @@
+"""HoloAssist (Microsoft, ICCV 2023) native reader: `<session>/Export_py/...` + the annotation JSON.
+
+Per sync row i (all `_sync` files are resampled onto the PV camera clock, so row i is frame i):
+`Hands/{Left,Right}_sync.txt` hold 26 joint poses in the \\psi world basis, `Video/Pose_sync.txt`
+the PV camera-to-world pose (camera axes also \\psi). A joint in the OpenCV camera frame is
+PSI_TO_OPENCV @ inv(T_cam2world[i]) @ p_world[i]. MANO-21 drops Palm and the four finger
+metacarpals. Facts and doubts: docs/sources/holoassist.md.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from openego_assets.errors import ReaderError
+from openego_assets.licenses import license_id
+from openego_assets.recording import HandFrames, RecordingData
+from openego_assets.sources.base import RecordingRef
+from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.hand_units import check_meters
+from openego_assets.transforms.psi import psi_camera_from_world_opencv
+from schemas.records import Primitive, Recording
+from schemas.sources import Origin, Source, recording_id
+
+SOURCE = Source.HOLOASSIST.value
+ANNOTATION_FILE = "data-annotation-trainval-v1_1.json"
+
+# Microsoft.Psi.MixedReality.HandJointIndex (= OpenXR XrHandJointEXT) order of the 26 joints.
+HAND_JOINT_NAMES: tuple[str, ...] = (
+    "Palm", "Wrist",
+    "ThumbMetacarpal", "ThumbProximal", "ThumbDistal", "ThumbTip",
+    "IndexMetacarpal", "IndexProximal", "IndexIntermediate", "IndexDistal", "IndexTip",
+    "MiddleMetacarpal", "MiddleProximal", "MiddleIntermediate", "MiddleDistal", "MiddleTip",
+    "RingMetacarpal", "RingProximal", "RingIntermediate", "RingDistal", "RingTip",
+    "PinkyMetacarpal", "PinkyProximal", "PinkyIntermediate", "PinkyDistal", "PinkyTip",
+)  # fmt: skip
+NUM_PSI_JOINTS = len(HAND_JOINT_NAMES)
+# MANO-21 rows from the 26: wrist, thumb CMC/MCP/IP/tip (= Metacarpal/Proximal/Distal/Tip),
+# then per finger MCP/PIP/DIP/tip (= Proximal/Intermediate/Distal/Tip).
+MANO21_FROM_PSI: tuple[int, ...] = (
+    1,
+    2,
+    3,
+    4,
+    5,
+    7,
+    8,
+    9,
+    10,
+    12,
+    13,
+    14,
+    15,
+    17,
+    18,
+    19,
+    20,
+    22,
+    23,
+    24,
+    25,
+)
+
+HAND_COLUMNS = (
+    3 + 16 * NUM_PSI_JOINTS + 2 * NUM_PSI_JOINTS
+)  # sync_time, ticks, IsActive, poses, valid, tracked = 471
+POSE_COLUMNS = 2 + 16  # sync_time, ticks, 4x4 row-major
+INTRINSICS_FIELDS = 25
+HAND_FILES = {"left": "Hands/Left_sync.txt", "right": "Hands/Right_sync.txt"}
+# Preferred first; the intrinsics are for the full-resolution PV (896x504) video.
+VIDEOS: dict[str, tuple[int, int]] = {"Video_pitchshift.mp4": (896, 504), "Video_compress.mp4": (454, 256)}
+
+# .NET DateTime ticks are 100 ns since 0001-01-01 UTC; this many ticks lie before 1970-01-01.
+DOTNET_TICKS_AT_UNIX_EPOCH = 621_355_968_000_000_000
+NS_PER_TICK = 100
+
+
+def ticks_to_unix_ns(ticks: np.ndarray) -> np.ndarray:
+    """.NET ticks (int64) -> ns since the Unix epoch (int64; ticks*100 would overflow int64)."""
+    return (np.asarray(ticks, np.int64) - DOTNET_TICKS_AT_UNIX_EPOCH) * NS_PER_TICK
+
+
+def read_table(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """A tab-separated \\psi export: (values (N, columns) float64, ticks (N,) int64 from column 1)."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ReaderError(path, f"cannot read: {e}") from e
+    rows = [line.rstrip("\r").split("\t") for line in text.split("\n") if line.strip()]
+    if not rows:
+        raise ReaderError(path, "file is empty")
+    for i, r in enumerate(rows):
+        if len(r) != columns:
+            raise ReaderError(path, f"line {i + 1} has {len(r)} tab-separated fields, expected {columns}")
+    try:
+        values = np.array(rows, dtype=np.float64)
+        ticks = np.array([int(r[1]) for r in rows], np.int64)
+    except ValueError as e:
+        raise ReaderError(path, f"non-numeric field: {e}") from e
+    return values, ticks
+
+
+def read_intrinsics(path: Path) -> tuple[np.ndarray, dict[str, Any], int, int]:
+    """`Video/Intrinsics.txt`: K (3,3), the distortion model, width, height."""
+    try:
+        fields = path.read_text().split()
+        vals = [float(v) for v in fields]
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ReaderError(path, f"cannot read intrinsics: {e}") from e
+    if len(vals) != INTRINSICS_FIELDS:
+        raise ReaderError(path, f"has {len(vals)} fields, expected {INTRINSICS_FIELDS} on one line")
+    K = np.array(vals[:9]).reshape(3, 3)
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ReaderError(path, f"invalid K {vals[:9]}")
+    model = {
+        "model": "pinhole",
+        "radial": vals[9:15],
+        "tangential": vals[15:17],
+        "closed_form_distorts": bool(vals[22]),
+    }
+    return K, model, int(vals[23]), int(vals[24])
+
+
+def video_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the MP4 header; the documented size when OpenCV cannot open it."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    finally:
+        cap.release()
+    return (w, h) if w > 0 and h > 0 else VIDEOS.get(path.name, (0, 0))
+
+
+def _words(value: Any) -> list[str]:
+    """An annotation attribute (a string or a list of them) -> lower-case words, 'none' dropped."""
+    items = value if isinstance(value, list) else [value]
+    out = []
+    for v in items:
+        if v is None:
+            continue
+        s = str(v).strip().lower().replace("_", " ")
+        if s and s != "none":
+            out.append(s)
+    return out
+
+
+def action_label(attributes: dict[str, Any]) -> tuple[str, list[str]]:
+    """(label, objects) from Verb / Adjective / Noun, e.g. 'pick up small screw', ['screw']."""
+    verbs = _words(attributes.get("Verb"))
+    adjectives = _words(attributes.get("Adjective"))
+    nouns = _words(attributes.get("Noun"))
+    parts = [" and ".join(verbs), " ".join(adjectives), " and ".join(nouns)]
+    return " ".join(p for p in parts if p), nouns
+
+
+class HoloAssistReader:
+    """HoloAssist sessions -> camera-frame MANO-21 hands, fine and coarse actions as primitives.
+
+    Options:
+      annotation_file: the labels JSON; default `<root>/data-annotation-trainval-v1_1.json`.
+      require_tracked: also hide joints whose JointsTracked flag is 0 (inferred, not observed).
+      max_sync_skew_s: the sync_time of a hand row and its Pose_sync row may differ by at most
+        this (the files must be row-aligned); None skips the check.
+    """
+
+    name: ClassVar[str] = SOURCE
+
+    def __init__(
+        self,
+        annotation_file: str | Path | None = None,
+        require_tracked: bool = False,
+        max_sync_skew_s: float | None = 0.005,
+    ):
+        self.annotation_file = Path(annotation_file) if annotation_file else None
+        self.require_tracked = require_tracked
+        self.max_sync_skew_s = max_sync_skew_s
+        self._annotations: dict[Path, dict[str, dict]] = {}
+
+    # --- discovery -------------------------------------------------------------------------
+
+    def discover(self, root: Path) -> Iterator[RecordingRef]:
+        root = Path(root)
+        ann = self.annotation_file or root / ANNOTATION_FILE
+        for session in sorted(p for p in root.iterdir() if (p / "Export_py").is_dir()):
+            export = session / "Export_py"
+            files = {"pose": export / "Video/Pose_sync.txt", "intrinsics": export / "Video/Intrinsics.txt"}
+            files |= {hand: export / rel for hand, rel in HAND_FILES.items()}
+            for name in VIDEOS:
+                if (export / name).exists():
+                    files["video"] = export / name
+                    break
+            if ann.exists():
+                files["annotation"] = ann
+            yield RecordingRef(SOURCE, session.name, session, files)
+
+    # --- reading ---------------------------------------------------------------------------
+
+    def read(self, ref: RecordingRef) -> RecordingData:
+        files = ref.files
+        for key in ("pose", "intrinsics", "left", "right"):
+            if key not in files or not Path(files[key]).exists():
+                raise ReaderError(files.get(key, ref.path), f"missing {key} file of session {ref.native_id}")
+        pose_path = Path(files["pose"])
+        pose_vals, ticks = read_table(pose_path, POSE_COLUMNS)
+        n = len(pose_vals)
+        t_s = pose_vals[:, 0]
+        if n > 1 and np.any(np.diff(t_s) <= 0):
+            raise ReaderError(pose_path, "sync_time (column 1) is not strictly increasing")
+        cam_from_world = psi_camera_from_world_opencv(pose_vals[:, 2:].reshape(n, 4, 4))
+
+        joints: dict[str, np.ndarray] = {}
+        visible: dict[str, np.ndarray] = {}
+        for hand in ("left", "right"):
+            path = Path(files[hand])
+            vals, _ = read_table(path, HAND_COLUMNS)
+            if len(vals) != n:
+                raise ReaderError(path, f"has {len(vals)} rows but {pose_path.name} has {n}: not row-aligned")
+            if self.max_sync_skew_s is not None:
+                skew = np.abs(vals[:, 0] - t_s)
+                if np.nanmax(skew) > self.max_sync_skew_s:
+                    i = int(np.nanargmax(skew))
+                    raise ReaderError(
+                        path,
+                        f"line {i + 1}: sync_time {vals[i, 0]} != Pose_sync's {t_s[i]} (rows not aligned)",
+                    )
+            joints[hand], visible[hand] = self._hand(vals, cam_from_world, path)
+
+        rid = recording_id(SOURCE, ref.native_id)
+        frames = HandFrames(
+            t_s=t_s.astype(np.float64),
+            left_joints=joints["left"],
+            right_joints=joints["right"],
+            left_visible=visible["left"],
+            right_visible=visible["right"],
+            source_ts_ns=ticks_to_unix_ns(ticks),
+        )
+        for hand in ("left", "right"):
+            check_meters(frames.joints(hand), frames.visible(hand), files[hand], hand)
+
+        K, model, width, height = read_intrinsics(Path(files["intrinsics"]))
+        video = files.get("video")
+        if video is not None and width > 0 and height > 0:
+            vw, vh = video_size(Path(video))
+            if (vw, vh) != (width, height):  # e.g. Video_compress.mp4 (454x256): scale K per axis
+                K = K * np.array([[vw / width], [vh / height], [1.0]])
+                width, height = vw, vh
+        fps = float(round(1.0 / np.median(np.diff(t_s)), 3)) if n > 1 else 30.0
+        entry = self._annotation_entry(files.get("annotation"), ref.native_id)
+        task = entry.get("taskType") if entry else None
+        rec = Recording(
+            recording_id=rid,
+            source=SOURCE,
+            native_id=ref.native_id,
+            task=task if task and task != "Not found" else None,
+            subject=None,
+            environment=None,
+            fps=fps,
+            num_frames=n,
+            duration_s=n / fps,
+            width=width,
+            height=height,
+            intrinsics=[float(v) for v in K.reshape(-1)],
+            camera_model=json.dumps(model),
+            video_uri=str(video) if video else None,
+            raw_uri=str(ref.path),
+            license_id=license_id(SOURCE),
+        )
+        primitives, extras = [], {}
+        if entry:
+            primitives, extras = self._primitives(entry, rid, frames, Path(files["annotation"]))
+        data = RecordingData(rec, frames, primitives, extras)
+        data.validate(str(ref.path))
+        return data
+
+    def _hand(
+        self, vals: np.ndarray, cam_from_world: np.ndarray, path: Path
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One hand file -> (T,21,3) OpenCV camera-frame joints and (T,21) visibility."""
+        n = len(vals)
+        active = vals[:, 2] == 1
+        poses = vals[:, 3 : 3 + 16 * NUM_PSI_JOINTS].reshape(n, NUM_PSI_JOINTS, 4, 4)
+        flags = 3 + 16 * NUM_PSI_JOINTS
+        valid = vals[:, flags : flags + NUM_PSI_JOINTS] == 1
+        tracked = vals[:, flags + NUM_PSI_JOINTS :] == 1
+        sel = list(MANO21_FROM_PSI)
+        world = poses[:, sel][:, :, :3, 3]  # the translation column: elements [3], [7], [11]
+        claimed = active[:, None] & valid[:, sel]
+        finite = np.isfinite(world).all(axis=-1)
+        bad = claimed & ~finite
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            name = HAND_JOINT_NAMES[sel[j]]
+            raise ReaderError(path, f"line {i + 1}: joint {name} is flagged valid but its pose is not finite")
+        p = np.einsum("nij,nkj->nki", cam_from_world[:, :3, :3], world) + cam_from_world[:, None, :3, 3]
+        vis = claimed & np.isfinite(p).all(axis=-1) & (p[..., 2] > 0)
+        if self.require_tracked:
+            vis &= tracked[:, sel]
+        p = np.where(vis[..., None], p, np.nan).astype(np.float32)
+        return p, vis
+
+    def _annotation_entry(self, ann: Path | None, session: str) -> dict | None:
+        if ann is None:
+            return None
+        ann = Path(ann)
+        if ann not in self._annotations:
+            try:
+                doc = json.loads(ann.read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise ReaderError(ann, f"not a readable annotation JSON: {e}") from e
+            if not isinstance(doc, list):
+                raise ReaderError(ann, "expected a JSON list of sessions")
+            by_name = {}
+            for item in doc:
+                if not isinstance(item, dict):
+                    continue
+                name = item.get("video_name") or Path(str(item.get("videoUrl", ""))).name
+                by_name[str(name).replace("%20", " ")] = item
+            self._annotations[ann] = by_name
+        return self._annotations[ann].get(session)
+
+    def _primitives(
+        self, entry: dict, rid: str, frames: HandFrames, ann: Path
+    ) -> tuple[list[Primitive], dict[str, Any]]:
+        """Fine- and coarse-grained actions -> primitives; narration, conversations -> extras."""
+        out: list[Primitive] = []
+        extras: dict[str, Any] = {"fine_action_correctness": {}, "conversations": [], "narration": None}
+        events = entry.get("events", [])
+        if not isinstance(events, list):
+            raise ReaderError(ann, f"session {entry.get('video_name')}: events is not a list")
+        for k, ev in enumerate(events):
+            kind = ev.get("label")
+            attrs = ev.get("attributes") or {}
+            try:
+                t0, t1 = float(ev["start"]), float(ev["end"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ReaderError(
+                    ann, f"session {entry.get('video_name')} event {k}: bad start/end: {e!r}"
+                ) from e
+            if not (np.isfinite(t0) and np.isfinite(t1)) or t1 < t0:
+                raise ReaderError(
+                    ann, f"session {entry.get('video_name')} event {k}: start {t0} after end {t1}"
+                )
+            eid = ev.get("id", k)
+            if kind == "Narration":
+                extras["narration"] = attrs.get("Long form description") or attrs.get("Long-form description")
+                continue
+            if kind == "Conversation":
+                extras["conversations"].append({"start": t0, "end": t1, **attrs})
+                continue
+            if kind == "Fine grained action":
+                label, objects = action_label(attrs)
+                pid = f"{rid}#fine{eid}"
+                extras["fine_action_correctness"][pid] = attrs.get("Action Correctness")
+            elif kind == "Coarse grained action":
+                label, objects = action_label(attrs)
+                label = str(attrs.get("Action sentence") or "").strip() or label
+                pid = f"{rid}#coarse{eid}"
+            else:
+                continue
+            if not label:
+                continue  # an action without any words carries no language
+            out.append(
+                Primitive(
+                    primitive_id=pid,
+                    recording_id=rid,
+                    t_start=t0,
+                    t_end=t1,
+                    actor=infer_actor(frames, t0, t1),
+                    objects=objects,
+                    label=label,
+                    origin=Origin.NATIVE.value,
+                )
+            )
+        return out, extras

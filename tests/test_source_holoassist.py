@@ -1,0 +1,351 @@
+"""HoloAssist reader vs the sample writer's ground truth, the classic mistakes, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from openego_assets.errors import ReaderError
+from openego_assets.samples import get_writer
+from openego_assets.sources import get_reader
+from openego_assets.sources.holoassist import (
+    ANNOTATION_FILE,
+    HAND_COLUMNS,
+    MANO21_FROM_PSI,
+    NUM_PSI_JOINTS,
+    HoloAssistReader,
+    action_label,
+    read_table,
+    ticks_to_unix_ns,
+)
+from openego_assets.transforms.geometry import project_pinhole
+from openego_assets.transforms.psi import PSI_TO_OPENCV
+from schemas.joints import bone_lengths, reference_bone_lengths
+
+TOL_M = 1e-4  # 0.1 mm
+MAIN = "R900-1Jan-GoPro"
+ABSENT = "z013-june-16-22-gopro"
+UNLABELLED = "R007-7July-DSLR"
+FLAGS = 3 + 16 * NUM_PSI_JOINTS
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    root = tmp_path_factory.mktemp("holoassist")
+    truths = get_writer("holoassist")(root, seed=1, duration_s=2.0)
+    return root, {t.recording.native_id: t for t in truths}
+
+
+@pytest.fixture(scope="module")
+def read_all(sample):
+    root, _ = sample
+    reader = get_reader("holoassist")
+    return {ref.native_id: reader.read(ref) for ref in reader.discover(root)}
+
+
+def _ref(root: Path, session: str, reader: HoloAssistReader | None = None):
+    return next(r for r in (reader or HoloAssistReader()).discover(root) if r.native_id == session)
+
+
+def _max_err(got: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    return float(np.abs(got[mask] - truth[mask]).max()) if mask.any() else 0.0
+
+
+def _bone_ratio_ok(joints: np.ndarray, visible: np.ndarray, tol: float = 1.6) -> bool:
+    sel = visible.all(axis=1)
+    if not sel.any():
+        return True
+    ratio = np.median(bone_lengths(joints[sel].astype(np.float64)), axis=0) / reference_bone_lengths()
+    return bool(np.all((ratio > 1 / tol) & (ratio < tol)))
+
+
+def _raw(root: Path, session: str, hand: str = "Right"):
+    """(hand values (N,471), pose values (N,18)) straight from the text files."""
+    export = root / session / "Export_py"
+    hv, _ = read_table(export / f"Hands/{hand}_sync.txt", HAND_COLUMNS)
+    pv, _ = read_table(export / "Video/Pose_sync.txt", 18)
+    return hv, pv
+
+
+def _world_joints(hv: np.ndarray, indices=MANO21_FROM_PSI) -> np.ndarray:
+    poses = hv[:, 3:FLAGS].reshape(len(hv), NUM_PSI_JOINTS, 4, 4)
+    return poses[:, list(indices)][:, :, :3, 3]
+
+
+def _copy_session(root: Path, tmp_path: Path, session: str = MAIN) -> Path:
+    shutil.copytree(root / session, tmp_path / session)
+    shutil.copy(root / ANNOTATION_FILE, tmp_path / ANNOTATION_FILE)
+    return tmp_path / session / "Export_py"
+
+
+# --- round trip -------------------------------------------------------------------------------
+
+
+def test_discover_sessions_and_optional_files(sample):
+    root, truths = sample
+    refs = {r.native_id: r for r in get_reader("holoassist").discover(root)}
+    assert set(refs) == set(truths) == {MAIN, ABSENT, UNLABELLED}
+    assert refs[MAIN].files["video"].name == "Video_pitchshift.mp4"
+    assert refs[ABSENT].files["video"].name == "Video_compress.mp4"
+    assert "video" not in refs[UNLABELLED].files
+    assert refs[MAIN].recording_id == f"holoassist/{MAIN}"
+
+
+def test_round_trip_joints_within_0_1_mm_masks_exact(sample, read_all):
+    _, truths = sample
+    for sid, truth in truths.items():
+        got = read_all[sid]
+        for hand in ("left", "right"):
+            m = truth.frames.visible(hand)
+            np.testing.assert_array_equal(got.frames.visible(hand), m, err_msg=f"{sid} {hand}")
+            assert _max_err(got.frames.joints(hand), truth.frames.joints(hand), m) < TOL_M
+            assert np.isnan(got.frames.joints(hand)[~m]).all()
+        np.testing.assert_array_equal(got.frames.t_s, truth.frames.t_s)
+        np.testing.assert_array_equal(got.frames.source_ts_ns, truth.frames.source_ts_ns)
+        assert got.recording == truth.recording
+        assert got.primitives == truth.primitives
+
+
+def test_sample_has_the_awkward_cases(sample):
+    root, truths = sample
+    hv, _ = _raw(root, MAIN)
+    inactive = hv[:, 2] == 0
+    assert inactive.any() and np.isnan(hv[inactive, 3:FLAGS]).all() and (hv[inactive, FLAGS:] == 0).all()
+    valid, tracked = hv[:, FLAGS : FLAGS + 26] == 1, hv[:, FLAGS + 26 :] == 1
+    assert (valid & ~tracked).any()  # inferred joints
+    poses = hv[:, 3:FLAGS].reshape(-1, 26, 16)
+    invalid_active = ~valid & (hv[:, 2:3] == 1)
+    assert np.isfinite(poses[invalid_active]).all(axis=-1).any()  # stale finite poses flagged invalid
+    assert np.isnan(poses[invalid_active]).all(axis=-1).any()
+    hl, _ = _raw(root, ABSENT, "Left")
+    assert (hl[:, 2] == 0).all()  # the absent hand
+    assert not truths[ABSENT].frames.left_visible.any()
+
+
+def test_ticks_are_dotnet_100ns_since_year_1(sample, read_all):
+    when = datetime(2022, 6, 16, 12, 30, tzinfo=UTC)
+    ticks = (when - datetime(1, 1, 1, tzinfo=UTC)) // timedelta(microseconds=1) * 10
+    assert ticks_to_unix_ns(np.array([ticks]))[0] == int(when.timestamp()) * 1_000_000_000
+    got = read_all[MAIN]
+    assert np.all(np.diff(got.frames.source_ts_ns) == 33_333_300)  # 333333 ticks per frame at 30 fps
+    start = datetime.fromtimestamp(got.frames.source_ts_ns[0] / 1e9, UTC)
+    assert 2020 <= start.year <= 2024
+
+
+def test_compressed_video_scales_intrinsics(read_all):
+    got = read_all[ABSENT]
+    assert (got.recording.width, got.recording.height) == (454, 256)
+    full = read_all[MAIN].recording
+    K, Kf = np.array(got.recording.intrinsics).reshape(3, 3), np.array(full.intrinsics).reshape(3, 3)
+    assert K[0, 0] == pytest.approx(Kf[0, 0] * 454 / 896) and K[1, 1] == pytest.approx(Kf[1, 1] * 256 / 504)
+    for data in read_all.values():
+        K = np.array(data.recording.intrinsics).reshape(3, 3)
+        for hand in ("left", "right"):
+            v = data.frames.visible(hand)
+            uv = project_pinhole(data.frames.joints(hand)[v], K)
+            assert ((uv >= 0) & (uv < [data.recording.width, data.recording.height])).all()
+            assert _bone_ratio_ok(data.frames.joints(hand), v)
+
+
+def test_labels_from_verb_adjective_noun_and_task(read_all):
+    got = read_all[MAIN]
+    fine = [p for p in got.primitives if "#fine" in p.primitive_id]
+    coarse = [p for p in got.primitives if "#coarse" in p.primitive_id]
+    assert fine and len(coarse) == 1 and coarse[0].label.startswith("The student")
+    assert all("_" not in p.label and "none" not in p.label.split() for p in fine)
+    assert all(p.origin == "native" for p in got.primitives)
+    assert got.recording.task == "setup gopro"
+    assert read_all[ABSENT].recording.task is None  # taskType missing
+    assert {p.actor for p in read_all[ABSENT].primitives} <= {"right_hand", "person"}
+    assert read_all[UNLABELLED].primitives == [] and read_all[UNLABELLED].recording.task is None
+    # Both spellings of the narration key are accepted.
+    assert read_all[MAIN].extras["narration"] and read_all[ABSENT].extras["narration"]
+    assert read_all[MAIN].extras["conversations"][0]["Transcription"] == "try the other one"
+    label, objects = action_label(
+        {"Verb": ["pick_up", "Turn"], "Adjective": "none", "Noun": ["battery_door"]}
+    )
+    assert (label, objects) == ("pick up and turn battery door", ["battery door"])
+
+
+def test_require_tracked_setting_both_branches(sample, read_all):
+    root, truths = sample
+    strict = HoloAssistReader(require_tracked=True).read(_ref(root, MAIN))
+    hv, _ = _raw(root, MAIN)
+    tracked = hv[:, FLAGS + 26 :][:, list(MANO21_FROM_PSI)] == 1
+    truth = truths[MAIN].frames.right_visible
+    np.testing.assert_array_equal(strict.frames.right_visible, truth & tracked)
+    assert strict.frames.right_visible.sum() < read_all[MAIN].frames.right_visible.sum()
+
+
+# --- the classic mistakes, each as a deliberately wrong variant the checks catch ---------------
+
+
+def _to_cv(pose: np.ndarray, world: np.ndarray, invert=True, axis_change=True) -> np.ndarray:
+    m = np.linalg.inv(pose) if invert else pose
+    p = np.einsum("nij,nkj->nki", m[:, :3, :3], world) + m[:, None, :3, 3]
+    return p @ PSI_TO_OPENCV.T if axis_change else p
+
+
+def test_correct_chain_matches_reader(sample, read_all):
+    root, truths = sample
+    hv, pv = _raw(root, MAIN)
+    p = _to_cv(pv[:, 2:].reshape(-1, 4, 4), _world_joints(hv))
+    m = truths[MAIN].frames.right_visible
+    assert _max_err(p, truths[MAIN].frames.right_joints, m) < TOL_M
+
+
+def test_mistake_world_frame_and_inverted_extrinsics(sample):
+    root, truths = sample
+    hv, pv = _raw(root, MAIN)
+    pose, world = pv[:, 2:].reshape(-1, 4, 4), _world_joints(hv)
+    truth, m = truths[MAIN].frames.right_joints, truths[MAIN].frames.right_visible
+    assert _max_err(world, truth, m) > 0.2  # world frame left as the camera frame
+    assert _max_err(_to_cv(pose, world, invert=False), truth, m) > 0.2  # extrinsics not inverted
+
+
+def test_mistake_no_psi_axis_change_puts_hands_behind_the_camera(sample):
+    root, truths = sample
+    hv, pv = _raw(root, MAIN)
+    p = _to_cv(pv[:, 2:].reshape(-1, 4, 4), _world_joints(hv), axis_change=False)
+    m = truths[MAIN].frames.right_visible
+    # In the psi basis z is up: hands below the eye have z < 0, so the projection check fails.
+    assert np.mean(p[m][:, 2] > 0) < 0.5
+    assert _max_err(p, truths[MAIN].frames.right_joints, m) > 0.2
+
+
+def test_mistake_column_major_matrices(sample):
+    """HoloAssist stores matrices, not quaternions: the analogue of a wrong order is a transposed pose."""
+    root, truths = sample
+    hv, pv = _raw(root, MAIN)
+    pose = pv[:, 2:].reshape(-1, 4, 4).transpose(0, 2, 1).copy()
+    pose[:, 3] = [0, 0, 0, 1]
+    pose[:, :3, 3] = pv[:, 2:].reshape(-1, 4, 4)[:, :3, 3]  # keep the translation, transpose only R
+    p = _to_cv(pose, _world_joints(hv))
+    assert _max_err(p, truths[MAIN].frames.right_joints, truths[MAIN].frames.right_visible) > 0.05
+
+
+def test_mistake_left_right_swapped(sample, read_all):
+    _, truths = sample
+    got, truth = read_all[MAIN], truths[MAIN]
+    both = truth.frames.left_visible & truth.frames.right_visible
+    assert _max_err(got.frames.left_joints, truth.frames.right_joints, both) > 0.1
+    w = both[:, 0]
+    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.9
+
+
+def test_mistake_joints_shifted_along_the_finger(sample, read_all):
+    """Taking the metacarpals as MCPs (or Palm as the wrist) breaks the bone-length check."""
+    root, truths = sample
+    hv, pv = _raw(root, MAIN)
+    m = truths[MAIN].frames.right_visible
+    assert _bone_ratio_ok(read_all[MAIN].frames.right_joints, m)
+    shifted = (1, 2, 3, 4, 5, 6, 7, 8, 10, 11, 12, 13, 15, 16, 17, 18, 20, 21, 22, 23, 25)
+    palm_wrist = (0,) + MANO21_FROM_PSI[1:]
+    pose = pv[:, 2:].reshape(-1, 4, 4)
+    for wrong in (shifted, palm_wrist):
+        p = _to_cv(pose, _world_joints(hv, wrong))
+        assert not _bone_ratio_ok(p, m)
+
+
+def test_mistake_millimetres_is_rejected(sample, tmp_path):
+    root, _ = sample
+    export = _copy_session(root, tmp_path)
+    for rel, cols in (
+        ("Hands/Left_sync.txt", HAND_COLUMNS),
+        ("Hands/Right_sync.txt", HAND_COLUMNS),
+        ("Video/Pose_sync.txt", 18),
+    ):
+        path = export / rel
+        rows = [line.split("\t") for line in path.read_text().splitlines()]
+        first = 3 if cols == HAND_COLUMNS else 2
+        n_mats = 26 if cols == HAND_COLUMNS else 1
+        for r in rows:
+            for j in range(n_mats):
+                for k in (3, 7, 11):
+                    idx = first + 16 * j + k
+                    r[idx] = repr(float(r[idx]) * 1000.0) if r[idx] != "NaN" else "NaN"
+        path.write_text("".join("\t".join(r) + "\n" for r in rows))
+    with pytest.raises(ReaderError, match="not in meters"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+
+
+# --- bad input -------------------------------------------------------------------------------
+
+
+def _edit_line(path: Path, line: int, fn) -> None:
+    lines = path.read_text().splitlines()
+    lines[line] = fn(lines[line])
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_wrong_column_count_raises_reader_error(sample, tmp_path):
+    root, _ = sample
+    export = _copy_session(root, tmp_path)
+    path = export / "Hands/Left_sync.txt"
+    _edit_line(path, 4, lambda s: s.rsplit("\t", 1)[0])
+    with pytest.raises(ReaderError) as e:
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    assert e.value.file == str(path) and "line 5 has 470 tab-separated fields, expected 471" in e.value.reason
+
+
+def test_nan_pose_flagged_valid_raises_reader_error(sample, tmp_path):
+    root, _ = sample
+    export = _copy_session(root, tmp_path)
+    path = export / "Hands/Right_sync.txt"
+    hv, _ = _raw(root, MAIN)
+    row = int(np.argmax((hv[:, 2] == 1) & (hv[:, FLAGS + 7] == 1)))  # active, IndexProximal valid
+
+    def nan_index_mcp(s: str) -> str:
+        f = s.split("\t")
+        for k in (3, 7, 11):
+            f[3 + 16 * 7 + k] = "NaN"
+        return "\t".join(f)
+
+    _edit_line(path, row, nan_index_mcp)
+    with pytest.raises(ReaderError, match=f"line {row + 1}: joint IndexProximal is flagged valid") as e:
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    assert e.value.file == str(path)
+
+
+def test_misaligned_and_malformed_files_raise_reader_error(sample, tmp_path):
+    root, _ = sample
+    export = _copy_session(root, tmp_path)
+    pose = export / "Video/Pose_sync.txt"
+    original = pose.read_text()
+    pose.write_text("".join(original.splitlines(keepends=True)[:-3]))
+    with pytest.raises(ReaderError, match="not row-aligned"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    pose.write_text(original)
+    _edit_line(pose, 2, lambda s: s.replace("\t", "\tx", 1))
+    with pytest.raises(ReaderError, match="non-numeric"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    pose.write_text(original)
+    intr = export / "Video/Intrinsics.txt"
+    intr.write_text("\t".join(intr.read_text().split()[:-1]) + "\n")
+    with pytest.raises(ReaderError, match="24 fields, expected 25") as e:
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    assert e.value.file == str(intr)
+    (export / "Video/Intrinsics.txt").unlink()
+    with pytest.raises(ReaderError, match="missing intrinsics"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+
+
+def test_bad_annotation_event_raises_reader_error(sample, tmp_path):
+    root, _ = sample
+    _copy_session(root, tmp_path)
+    ann = tmp_path / ANNOTATION_FILE
+    doc = json.loads(ann.read_text())
+    item = next(d for d in doc if d["video_name"] == MAIN)
+    item["events"][0]["end"] = item["events"][0]["start"] - 1.0
+    ann.write_text(json.dumps(doc))
+    with pytest.raises(ReaderError, match="after end") as e:
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    assert e.value.file == str(ann)
+    ann.write_text("{not json")
+    with pytest.raises(ReaderError, match="annotation JSON"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
