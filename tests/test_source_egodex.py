@@ -9,8 +9,10 @@ from pathlib import Path
 import cv2
 import h5py
 import numpy as np
+import pyarrow.compute as pc
 import pytest
 
+from openego_assets import ingest, warehouse
 from openego_assets.errors import ReaderError
 from openego_assets.samples import get_writer
 from openego_assets.sources import get_reader
@@ -25,6 +27,7 @@ from openego_assets.sources.egodex import (
 )
 from openego_assets.transforms.geometry import project_pinhole
 from schemas.joints import bone_lengths, reference_bone_lengths
+from schemas.records import SourceRoot
 
 TOL_M = 1e-4  # 0.1 mm
 
@@ -361,3 +364,28 @@ def test_chunked_compressed_file_reads_the_same(sample, tmp_path):
         assert (
             _max_err(got.frames.joints(hand), truth.frames.joints(hand), truth.frames.visible(hand)) < TOL_M
         )
+
+
+def test_ingest_quarantines_the_bad_episode_and_stores_the_rest(sample, tmp_path):
+    root, truths = sample
+    src = tmp_path / "egodex"
+    shutil.copytree(root, src)
+    bad = src / "part1" / "basic_pick_place" / "7.hdf5"
+    good = (src / "part1" / "basic_pick_place" / "1.hdf5").read_bytes()
+    bad.write_bytes(good[: len(good) // 3])
+    data_dir = tmp_path / "wh"
+    result = ingest.stage_source(data_dir, "egodex", [SourceRoot(reader="egodex", root=str(src))])
+    ingest.publish_hand_frames(data_dir, "egodex")
+    assert result.recordings == len(truths)
+    assert [(q.recording_id, q.file) for q in result.quarantined] == [
+        ("egodex/part1/basic_pick_place/7", str(bad))
+    ]
+    assert "truncated" in result.quarantined[0].reason
+    table = warehouse.read_table(data_dir, "hand_frames", ["egodex"])
+    nid = "test/basic_pick_place/0"
+    rows = table.filter(pc.equal(table["recording_id"], f"egodex/{nid}"))
+    stored = warehouse.hand_frames_from_arrow(rows)
+    truth = truths[nid].frames
+    for hand in ("left", "right"):
+        np.testing.assert_array_equal(stored.visible(hand), truth.visible(hand))
+        assert _max_err(stored.joints(hand), truth.joints(hand), truth.visible(hand)) < TOL_M

@@ -8,8 +8,10 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
+import pyarrow.compute as pc
 import pytest
 
+from openego_assets import ingest, warehouse
 from openego_assets.errors import ReaderError
 from openego_assets.samples import get_writer
 from openego_assets.sources import get_reader
@@ -26,6 +28,7 @@ from openego_assets.sources.holoassist import (
 from openego_assets.transforms.geometry import project_pinhole
 from openego_assets.transforms.psi import PSI_TO_OPENCV
 from schemas.joints import bone_lengths, reference_bone_lengths
+from schemas.records import SourceRoot
 
 TOL_M = 1e-4  # 0.1 mm
 MAIN = "R900-1Jan-GoPro"
@@ -349,3 +352,32 @@ def test_bad_annotation_event_raises_reader_error(sample, tmp_path):
     ann.write_text("{not json")
     with pytest.raises(ReaderError, match="annotation JSON"):
         HoloAssistReader().read(_ref(tmp_path, MAIN))
+
+
+def test_ingest_quarantines_the_bad_session_and_stores_the_rest(sample, tmp_path):
+    root, truths = sample
+    src = tmp_path / "holoassist"
+    shutil.copytree(root, src)
+    shutil.copytree(src / MAIN, src / "R999-broken")
+    bad = src / "R999-broken" / "Export_py" / "Hands/Right_sync.txt"
+    _edit_line(bad, 0, lambda s: s + "\t0")
+    data_dir = tmp_path / "wh"
+    result = ingest.stage_source(data_dir, "holoassist", [SourceRoot(reader="holoassist", root=str(src))])
+    ingest.publish_hand_frames(data_dir, "holoassist")
+    ingest.publish_primitives(data_dir, "holoassist")
+    assert result.recordings == len(truths)
+    assert [(q.recording_id, q.file) for q in result.quarantined] == [("holoassist/R999-broken", str(bad))]
+    assert "472 tab-separated fields" in result.quarantined[0].reason
+    table = warehouse.read_table(data_dir, "hand_frames", ["holoassist"])
+    stored = warehouse.hand_frames_from_arrow(
+        table.filter(pc.equal(table["recording_id"], f"holoassist/{MAIN}"))
+    )
+    truth = truths[MAIN].frames
+    np.testing.assert_array_equal(stored.source_ts_ns, truth.source_ts_ns)
+    for hand in ("left", "right"):
+        np.testing.assert_array_equal(stored.visible(hand), truth.visible(hand))
+        assert _max_err(stored.joints(hand), truth.joints(hand), truth.visible(hand)) < TOL_M
+    prims = warehouse.read_table(data_dir, "primitives", ["holoassist"])
+    assert sorted(prims["label"].to_pylist()) == sorted(
+        p.label for t in truths.values() for p in t.primitives
+    )
