@@ -9,12 +9,14 @@ import numpy as np
 from schemas.joints import BONES, JOINT_NAMES, bone_lengths, reference_bone_lengths
 
 
-def median_bone_ratio(joints: np.ndarray, visible: np.ndarray) -> np.ndarray:
+def median_bone_ratio(joints: np.ndarray, visible: np.ndarray, max_frames: int = 256) -> np.ndarray:
     """Per-bone median of (measured length / reference length) over frames where both ends are visible.
 
     (T, 21, 3), (T, 21) -> (20,), NaN for a bone never seen. A mm/m mix-up gives ~1000 or ~0.001;
     joints shifted along a finger give ratios far from 1 on the thumb and finger bases.
     """
+    step = max(1, len(joints) // max_frames)  # a median needs no more than a few hundred frames
+    joints, visible = joints[::step], visible[::step]
     lengths = bone_lengths(np.asarray(joints, np.float64))
     both = np.stack([visible[:, p] & visible[:, c] for p, c in BONES], axis=-1)
     lengths = np.where(both, lengths, np.nan)
