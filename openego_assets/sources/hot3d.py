@@ -129,6 +129,7 @@ def read_umetrack_trajectory(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ReaderError(path, "UmeTrack hand pose trajectory is missing")
     ts: list[int] = []
+    line_no: list[int] = []
     hands: dict[str, dict[str, list]] = {h: {"present": [], "q": [], "t": [], "a": []} for h in HAND_KEYS}
     with path.open() as f:
         for n, line in enumerate(f, start=1):
@@ -140,6 +141,7 @@ def read_umetrack_trajectory(path: Path) -> dict[str, Any]:
                 poses = entry["hand_poses"]
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
                 raise ReaderError(path, f"line {n}: not a hand pose entry ({e!r}); truncated file?") from None
+            line_no.append(n)
             for hand, key in HAND_KEYS.items():
                 h = poses.get(key)
                 rec = hands[hand]
@@ -163,8 +165,6 @@ def read_umetrack_trajectory(path: Path) -> dict[str, Any]:
                         f"line {n}: {hand} hand has {len(q)}/{len(t)}/{len(a)} values, expected 4/3/>=20",
                     )
                 a = (a + [0.0] * 22)[:22]
-                if not (np.isfinite(q).all() and np.isfinite(t).all() and np.isfinite(a).all()):
-                    raise ReaderError(path, f"line {n}: {hand} hand is present but its pose is not finite")
                 rec["present"].append(True)
                 rec["q"].append(q)
                 rec["t"].append(t)
@@ -173,12 +173,18 @@ def read_umetrack_trajectory(path: Path) -> dict[str, Any]:
     order = np.argsort(ts_arr, kind="stable")
     out: dict[str, Any] = {"ts": ts_arr[order]}
     for hand, rec in hands.items():
-        q = np.array(rec["q"], np.float64).reshape(-1, 4)[order]
-        t = np.array(rec["t"], np.float64).reshape(-1, 3)[order]
+        q = np.array(rec["q"], np.float64).reshape(-1, 4)
+        t = np.array(rec["t"], np.float64).reshape(-1, 3)
+        a = np.array(rec["a"], np.float64).reshape(-1, 22)
+        present = np.array(rec["present"], bool)
+        bad = present & ~np.isfinite(np.concatenate([q, t, a], axis=1)).all(axis=1)
+        if bad.any():
+            n = line_no[int(np.argmax(bad))]
+            raise ReaderError(path, f"line {n}: {hand} hand is present but its pose is not finite")
         out[hand] = {
-            "present": np.array(rec["present"], bool)[order],
-            "wrist": rigid(quat_wxyz_to_matrix(q), t),
-            "angles": np.array(rec["a"], np.float64).reshape(-1, 22)[order],
+            "present": present[order],
+            "wrist": rigid(quat_wxyz_to_matrix(q[order]), t[order]),
+            "angles": a[order],
         }
     return out
 
