@@ -13,7 +13,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-setup: $(STAMP)
+# MediaPipe's hand_landmarker.task, rebuilt offline from the mediapipe 0.10.21 wheel's tflite models.
+HAND_MODEL := .cache/models/hand_landmarker.task
+$(HAND_MODEL): $(STAMP)
+	$(PY) -m openego_assets.detection.model
+
+setup: $(STAMP) $(HAND_MODEL)
 
 demo: setup
 	$(VENV)/bin/openego demo --data-dir $(DATA_DIR)
