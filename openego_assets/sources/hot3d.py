@@ -251,6 +251,124 @@ def read_camera(folder: Path, headset: str, stream: str) -> tuple[np.ndarray, di
     )
 
 
+def _quat_pose(p: dict[str, Any]) -> np.ndarray:
+    """{quaternion_wxyz, translation_xyz} -> (4, 4)."""
+    return rigid(
+        quat_wxyz_to_matrix(np.array(p["quaternion_wxyz"], float)), np.array(p["translation_xyz"], float)
+    )
+
+
+def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
+    """One HOT3D-Clips tar: per-frame camera poses of `stream_id`, its fisheye model, UmeTrack hands."""
+    import tarfile
+
+    wanted = ("cameras.json", "hands.json", "info.json")
+    per_frame: dict[int, dict[str, bytes]] = {}
+    shapes: bytes | None = None
+    try:
+        with tarfile.open(path) as tar:
+            for member in tar:
+                if not member.isfile():
+                    continue
+                name = Path(member.name).name
+                if name == "__hand_shapes.json__":
+                    shapes = tar.extractfile(member).read()  # type: ignore[union-attr]
+                    continue
+                key, _, suffix = name.partition(".")
+                if suffix in wanted and key.isdigit():
+                    per_frame.setdefault(int(key), {})[suffix] = tar.extractfile(member).read()  # type: ignore[union-attr]
+    except (tarfile.TarError, OSError, EOFError) as e:
+        raise ReaderError(path, f"cannot read tar: {e}; truncated file?") from None
+    info_ids = [k for k, v in per_frame.items() if "info.json" in v]
+    if not info_ids:
+        raise ReaderError(path, "no <frame>.info.json members: not a HOT3D clip")
+    n = max(info_ids) + 1  # frame count as the HOT3D clip tools derive it
+
+    def load(k: int, suffix: str, required: bool = True) -> Any:
+        raw = per_frame.get(k, {}).get(suffix)
+        if raw is None:
+            if required:
+                raise ReaderError(path, f"frame {k:06d} lacks {suffix}")
+            return None
+        try:
+            return json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ReaderError(path, f"{k:06d}.{suffix}: {e}") from None
+
+    info0 = load(0, "info.json")
+    device = str(info0.get("device", "Aria"))
+    stream = stream_id or DEFAULT_STREAM.get(device, "214-1")
+    ts = np.zeros(n, np.int64)
+    t_wc = np.zeros((n, 4, 4))
+    cam_model = None
+    hands: dict[str, dict[str, np.ndarray]] = {
+        h: {"present": np.zeros(n, bool), "wrist": np.tile(np.eye(4), (n, 1, 1)), "angles": np.zeros((n, 22))}
+        for h in HAND_KEYS
+    }
+    any_hands = False
+    for k in range(n):
+        info = load(k, "info.json")
+        cams = load(k, "cameras.json")
+        try:
+            ts[k] = int(info["image_timestamps_ns"][stream])
+            cam = cams[stream]
+            t_wc[k] = _quat_pose(cam["T_world_from_camera"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ReaderError(path, f"frame {k:06d}: no pose/timestamp of stream {stream} ({e!r})") from None
+        if not np.isfinite(t_wc[k]).all():
+            raise ReaderError(path, f"frame {k:06d}: T_world_from_camera of {stream} is not finite")
+        if cam_model is None:
+            c = cam.get("calibration", {})
+            try:
+                cam_model = fisheye.camera_model_dict(
+                    c["projection_params"], c["image_width"], c["image_height"], str(c.get("label", ""))
+                )
+            except (KeyError, TypeError, ValueError) as e:
+                raise ReaderError(path, f"frame {k:06d}: bad calibration of {stream} ({e!r})") from None
+        hj = load(k, "hands.json", required=False)
+        if hj is None:
+            continue
+        any_hands = True
+        for hand in HAND_KEYS:
+            h = hj.get(hand)
+            if not h or "umetrack_pose" not in h:
+                continue  # a missing side, or null
+            try:
+                u = h["umetrack_pose"]
+                wrist = _quat_pose(u["T_world_from_wrist"])
+                angles = np.array((list(u["joint_angles"]) + [0.0] * 22)[:22], float)
+            except (KeyError, TypeError, ValueError) as e:
+                raise ReaderError(
+                    path, f"{k:06d}.hands.json: {hand} umetrack_pose is malformed ({e!r})"
+                ) from None
+            if len(u["joint_angles"]) < umetrack.NUM_JOINTS or not (
+                np.isfinite(wrist).all() and np.isfinite(angles).all()
+            ):
+                raise ReaderError(
+                    path, f"{k:06d}.hands.json: {hand} hand is present but its pose is not finite/complete"
+                )
+            hands[hand]["present"][k] = True
+            hands[hand]["wrist"][k] = wrist
+            hands[hand]["angles"][k] = angles
+    profile = None
+    if shapes is not None:
+        try:
+            profile = umetrack.UmeTrackProfile.from_json(json.loads(shapes)["umetrack"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise ReaderError(path, f"__hand_shapes.json__: {e}") from None
+    elif any(h["present"].any() for h in hands.values()):
+        raise ReaderError(
+            path, "hands are annotated but __hand_shapes.json__ (the UmeTrack profile) is missing"
+        )
+    if np.any(np.diff(ts) <= 0):
+        raise ReaderError(path, f"image timestamps of {stream} are not increasing")
+    return {
+        "ts": ts, "t_wc": t_wc, "cam_model": cam_model, "device": device, "stream": stream,
+        "hands": hands, "profile": profile, "annotated": any_hands,
+        "sequence_id": info0.get("sequence_id"), "participant_id": info0.get("participant_id"),
+    }  # fmt: skip
+
+
 class HOT3DReader:
     """Reads HOT3D sequences (full layout) into camera-frame MANO-21 joints.
 
@@ -305,19 +423,128 @@ class HOT3DReader:
             ):
                 continue
             yield RecordingRef(SOURCE, folder.name, folder, {"metadata": meta})
+        # HOT3D-Clips: <split>/clip-<id>.tar
+        clips = (
+            sorted(root.glob("clip-*.tar"))
+            + sorted(root.glob("*/clip-*.tar"))
+            + sorted(root.glob("*/*/clip-*.tar"))
+        )
+        for tar in clips:
+            yield RecordingRef(SOURCE, tar.stem, tar, {"split": tar.parent.name})
+
+    def _camera_frame_hands(
+        self,
+        profile: umetrack.UmeTrackProfile | None,
+        hands: dict[str, dict[str, np.ndarray]],
+        ok_frames: np.ndarray,
+        t_cw: np.ndarray,
+        cam_model: dict[str, Any],
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """UmeTrack FK in world, then into the camera; `hands` are already aligned to the frames."""
+        n = ok_frames.shape[0]
+        joints_out: dict[str, np.ndarray] = {}
+        visible_out: dict[str, np.ndarray] = {}
+        for hand in ("left", "right"):
+            h = hands[hand]
+            j = np.full((n, NUM_JOINTS, 3), np.nan)
+            vis = np.zeros((n, NUM_JOINTS), bool)
+            ok = ok_frames & h["present"]
+            if ok.any() and profile is not None:
+                world = umetrack.mano21(
+                    profile, h["angles"][ok], h["wrist"][ok], hand == "right", self.thumb_cmc
+                )
+                cam = apply_rigid(t_cw[ok], world)
+                j[ok] = cam
+                fin = np.isfinite(cam).all(axis=-1)
+                if self.visibility == "in_image":
+                    fin &= fisheye.in_image(cam, cam_model)
+                vis[ok] = fin
+            j[~vis] = np.nan
+            joints_out[hand], visible_out[hand] = j.astype(np.float32), vis
+        return joints_out, visible_out
+
+    def _recording_data(
+        self,
+        native_id: str,
+        subject: str | None,
+        frame_ts: np.ndarray,
+        joints: dict[str, np.ndarray],
+        visible: dict[str, np.ndarray],
+        cam_model: dict[str, Any],
+        raw_uri: Path,
+        extras: dict[str, Any],
+        file_for_errors: Path,
+    ) -> RecordingData:
+        n = frame_ts.size
+        t_s = (frame_ts - frame_ts[0]) / 1e9 if n else np.zeros(0)
+        fps = float(1e9 / np.median(np.diff(frame_ts))) if n > 1 else 30.0
+        frames = HandFrames(
+            t_s=t_s.astype(np.float64),
+            left_joints=joints["left"],
+            right_joints=joints["right"],
+            left_visible=visible["left"],
+            right_visible=visible["right"],
+            source_ts_ns=frame_ts.astype(np.int64),
+        )
+        K = fisheye.pinhole_intrinsics(cam_model)
+        recording = Recording(
+            recording_id=recording_id(SOURCE, native_id),
+            source=SOURCE,
+            native_id=native_id,
+            subject=subject,
+            fps=fps,
+            num_frames=n,
+            duration_s=float(n / fps),
+            width=cam_model["width"],
+            height=cam_model["height"],
+            intrinsics=[float(v) for v in K.reshape(-1)],
+            camera_model=json.dumps(cam_model),
+            raw_uri=str(raw_uri),
+            license_id=license_id(SOURCE),
+        )
+        data = RecordingData(recording, frames, [], extras)
+        data.validate(str(file_for_errors))
+        return data
 
     def read(self, ref: RecordingRef) -> RecordingData:
+        path = Path(ref.path)
+        if path.suffix == ".tar":
+            return self._read_clip(ref)
+        return self._read_sequence(ref)
+
+    def _read_clip(self, ref: RecordingRef) -> RecordingData:
+        path = Path(ref.path)
+        clip = read_clip(path, self.stream_id)
+        n = clip["ts"].size
+        joints, visible = self._camera_frame_hands(
+            clip["profile"], clip["hands"], np.ones(n, bool), invert_rigid(clip["t_wc"]), clip["cam_model"]
+        )
+        extras = {
+            "stream_id": clip["stream"],
+            "headset": clip["device"],
+            "hand_model": "umetrack",
+            "camera_to_world": clip["t_wc"],
+            "layout": "clips",
+            "split": path.parent.name,
+            "sequence_id": clip["sequence_id"],
+            "hand_annotations": clip["annotated"],
+        }
+        subject = clip["participant_id"]
+        return self._recording_data(
+            ref.native_id, None if subject is None else str(subject), clip["ts"], joints, visible,
+            clip["cam_model"], path, extras, path,
+        )  # fmt: skip
+
+    def _read_sequence(self, ref: RecordingRef) -> RecordingData:
         folder = Path(ref.path)
         meta = _read_json(folder / "metadata.json")
         headset = str(meta.get("headset", "Aria"))
         stream = self.stream_id or DEFAULT_STREAM.get(headset, "214-1")
         native_id = str(meta.get("recording_name", folder.name))
-        rid = recording_id(SOURCE, native_id)
 
         frame_ts, _ = read_stream_timestamps(folder, stream)
         t_dc, cam_model, _ = read_camera(folder, headset, stream)
-        head_path = folder / "headset_trajectory.csv"
-        head_ts, t_wd = read_headset_trajectory(head_path)
+        head_ts, t_wd = read_headset_trajectory(folder / "headset_trajectory.csv")
         hand_path = folder / "umetrack_hand_pose_trajectory.jsonl"
         traj = read_umetrack_trajectory(hand_path)
         profile_path = folder / "umetrack_hand_user_profile.json"
@@ -328,65 +555,26 @@ class HOT3DReader:
         except ValueError as e:
             raise ReaderError(profile_path, str(e)) from None
 
-        n = frame_ts.size
+        # Each frame takes the nearest headset and hand entry (the files interleave all streams).
         hi, hdt = nearest(head_ts, frame_ts)
         has_cam = hdt <= self.max_time_offset_ns
         t_wc = t_wd[hi] @ t_dc
-        t_cw = invert_rigid(t_wc)
-        frames = HandFrames.empty(n, 30.0)
-        joints_out: dict[str, np.ndarray] = {}
-        visible_out: dict[str, np.ndarray] = {}
-        for hand in HAND_KEYS:
-            j = np.full((n, NUM_JOINTS, 3), np.nan)
-            vis = np.zeros((n, NUM_JOINTS), bool)
-            h = traj[hand]
-            idx, dt = nearest(traj["ts"], frame_ts)
-            ok = has_cam & (dt <= self.max_time_offset_ns)
-            ok[ok] = h["present"][idx[ok]]
-            if ok.any():
-                world = umetrack.mano21(
-                    profile, h["angles"][idx[ok]], h["wrist"][idx[ok]], hand == "right", self.thumb_cmc
-                )
-                cam = apply_rigid(t_cw[ok], world)
-                j[ok] = cam
-                fin = np.isfinite(cam).all(axis=-1)
-                if self.visibility == "in_image":
-                    fin &= fisheye.in_image(cam, cam_model)
-                vis[ok] = fin
-            j[~vis] = np.nan
-            joints_out[hand], visible_out[hand] = j.astype(np.float32), vis
-
-        t_s = (frame_ts - frame_ts[0]) / 1e9 if n else np.zeros(0)
-        fps = float(1e9 / np.median(np.diff(frame_ts))) if n > 1 else 30.0
-        frames = HandFrames(
-            t_s=t_s.astype(np.float64),
-            left_joints=joints_out["left"],
-            right_joints=joints_out["right"],
-            left_visible=visible_out["left"],
-            right_visible=visible_out["right"],
-            source_ts_ns=frame_ts.astype(np.int64),
-        )
-        K = fisheye.pinhole_intrinsics(cam_model)
-        recording = Recording(
-            recording_id=rid,
-            source=SOURCE,
-            native_id=native_id,
-            subject=meta.get("participant_id"),
-            fps=fps,
-            num_frames=n,
-            duration_s=float(n / fps),
-            width=cam_model["width"],
-            height=cam_model["height"],
-            intrinsics=[float(v) for v in K.reshape(-1)],
-            camera_model=json.dumps(cam_model),
-            raw_uri=str(folder),
-            license_id=license_id(SOURCE),
-        )
-        data = RecordingData(
-            recording,
-            frames,
-            [],
-            {"stream_id": stream, "headset": headset, "hand_model": "umetrack", "camera_to_world": t_wc},
-        )
-        data.validate(str(hand_path))
-        return data
+        idx, dt = nearest(traj["ts"], frame_ts)
+        ok = has_cam & (dt <= self.max_time_offset_ns)
+        aligned = {
+            hand: {"present": traj[hand]["present"][idx], "wrist": traj[hand]["wrist"][idx], "angles": traj[hand]["angles"][idx]}
+            for hand in HAND_KEYS
+        }  # fmt: skip
+        joints, visible = self._camera_frame_hands(profile, aligned, ok, invert_rigid(t_wc), cam_model)
+        extras = {
+            "stream_id": stream,
+            "headset": headset,
+            "hand_model": "umetrack",
+            "camera_to_world": t_wc,
+            "layout": "full",
+        }
+        subject = meta.get("participant_id")
+        return self._recording_data(
+            native_id, None if subject is None else str(subject), frame_ts, joints, visible, cam_model, folder,
+            extras, hand_path,
+        )  # fmt: skip
