@@ -409,3 +409,104 @@ def test_frame_timestamps_fall_back_to_box_file(samples):
     ts, src = hot3d.read_stream_timestamps(seq, "214-1")
     assert src.name == "box2d_hands.csv"
     assert np.array_equal(ts, truths["P0009_5e6f7a8b"].frames.source_ts_ns)
+
+
+# --- HOT3D-Clips layout ---------------------------------------------------------------------------
+
+CLIP = "clip-000001"
+
+
+def _swap_clip_hands(mp):
+    original = hot3d.read_clip
+
+    def swapped(*a, **k):
+        out = original(*a, **k)
+        out["hands"] = {"left": out["hands"]["right"], "right": out["hands"]["left"]}
+        return out
+
+    mp.setattr(hot3d, "read_clip", swapped)
+
+
+CLIP_MISTAKES = {
+    **{k: v for k, v in MISTAKES.items() if k != "left_right_swapped"},
+    "left_right_swapped": _swap_clip_hands,
+}
+
+
+def test_clip_layout_round_trip_and_test_clip(samples):
+    root, truths = samples
+    reader = get_reader("hot3d")
+    refs = {r.native_id: r for r in reader.discover(root)}
+    assert {CLIP, "clip-000003"} <= set(refs)
+    got = reader.read(refs[CLIP])
+    assert got.extras["layout"] == "clips" and got.extras["split"] == "train_aria"
+    assert round_trip_problems(got, truths[CLIP]) == []
+    assert json.loads(got.recording.camera_model)["width"] == 176  # scaled calibration of the tiny images
+    test_clip = reader.read(refs["clip-000003"])
+    assert not test_clip.extras["hand_annotations"]
+    assert not test_clip.frames.left_visible.any() and not test_clip.frames.right_visible.any()
+    assert np.array_equal(test_clip.frames.source_ts_ns, truths["clip-000003"].frames.source_ts_ns)
+
+
+@pytest.mark.parametrize("mistake", sorted(CLIP_MISTAKES))
+def test_clip_round_trip_catches_mistake(mistake, samples, monkeypatch):
+    root, truths = samples
+    CLIP_MISTAKES[mistake](monkeypatch)
+    reader = hot3d.HOT3DReader()
+    ref = next(r for r in reader.discover(root) if r.native_id == CLIP)
+    try:
+        got = reader.read(ref)
+    except (ReaderError, ValueError):
+        return
+    assert round_trip_problems(got, truths[CLIP]) != []
+
+
+def _rewrite_clip(src: Path, dst: Path, edit) -> None:
+    import tarfile
+
+    with tarfile.open(src) as tin, tarfile.open(dst, "w") as tout:
+        for m in tin:
+            data = tin.extractfile(m).read()
+            data = edit(m.name, data)
+            if data is None:
+                continue
+            info = tarfile.TarInfo(m.name)
+            info.size = len(data)
+            import io
+
+            tout.addfile(info, io.BytesIO(data))
+
+
+def test_clip_bad_input(samples, tmp_path):
+    root, _ = samples
+    src = root / "clips" / "train_aria" / f"{CLIP}.tar"
+    reader = get_reader("hot3d")
+
+    def read(path):
+        return reader.read(next(r for r in reader.discover(path.parent) if r.path == path))
+
+    truncated = tmp_path / "t" / f"{CLIP}.tar"
+    truncated.parent.mkdir()
+    truncated.write_bytes(src.read_bytes()[: src.stat().st_size // 3])
+    with pytest.raises(ReaderError) as e:
+        read(truncated)
+    assert e.value.file == str(truncated)
+
+    no_shapes = tmp_path / "s" / f"{CLIP}.tar"
+    no_shapes.parent.mkdir()
+    _rewrite_clip(src, no_shapes, lambda name, data: None if name == "__hand_shapes.json__" else data)
+    with pytest.raises(ReaderError, match="__hand_shapes.json__"):
+        read(no_shapes)
+
+    def nan_camera(name, data):
+        if name == "000002.cameras.json":
+            cams = json.loads(data)
+            cams["214-1"]["T_world_from_camera"]["translation_xyz"][0] = float("nan")
+            return json.dumps(cams).encode()
+        return data
+
+    bad_cam = tmp_path / "c" / f"{CLIP}.tar"
+    bad_cam.parent.mkdir()
+    _rewrite_clip(src, bad_cam, nan_camera)
+    with pytest.raises(ReaderError, match="000002: T_world_from_camera of 214-1 is not finite"):
+        read(bad_cam)

@@ -1,4 +1,4 @@
-"""HOT3D sample writer (full layout, no VRS): sequences generated from known camera-frame truth.
+"""HOT3D sample writer: full-layout sequences (no VRS) and HOT3D-Clips tars, from known camera-frame truth.
 
 The truth hands (motion.generate_recording) are encoded as UmeTrack poses: a per-sample profile
 whose rest skeleton is the generator's hand at its scale, wrist transforms T_world_wrist, and
@@ -486,6 +486,202 @@ def write_no_gt_sequence(out_dir: Path) -> None:
     )
 
 
+# --- HOT3D-Clips (webdataset tar) -----------------------------------------------------------------
+
+CLIP_IMAGE_SCALE = 1.0 / 8.0  # tiny placeholder images; the calibration is scaled to match
+CLIPS: list[tuple[str, int, dict[str, Any], dict[str, Any]]] = [
+    ("train_aria", 1, {}, {"hands": True}),
+    ("test_aria", 3, {}, {"hands": False}),  # test clips ship no hands.json and no hand shapes
+]
+T_DEVICE_SLAM = {
+    "1201-1": rigid(np.eye(3), np.array([0.06, -0.01, -0.01])),
+    "1201-2": rigid(quat_wxyz_to_matrix(np.array([0.79, 0.61, 0.0, 0.03])), np.array([-0.06, -0.01, -0.01])),
+}
+
+
+def scaled_params(params: list[float], s: float) -> list[float]:
+    """FisheyeRadTanThinPrism parameters of the same camera with the image scaled by s (15-value form)."""
+    p = list(params)
+    p[0] *= s
+    p[1] = s * (p[1] + 0.5) - 0.5
+    p[2] = s * (p[2] + 0.5) - 0.5
+    return p
+
+
+def _pose_json(m: np.ndarray) -> dict[str, list[float]]:
+    return {
+        "translation_xyz": [float(v) for v in m[:3, 3]],
+        "quaternion_wxyz": [float(v) for v in matrix_to_quat_wxyz(m[:3, :3])],
+    }
+
+
+def _tar_add(tar: Any, name: str, data: bytes) -> None:
+    import io
+    import tarfile
+
+    info = tarfile.TarInfo(name)
+    info.size = len(data)
+    tar.addfile(info, io.BytesIO(data))
+
+
+def write_clip(
+    out_dir: Path,
+    split: str,
+    clip_id: int,
+    seed: int,
+    duration_s: float,
+    gen_kw: dict[str, Any],
+    quirks: dict[str, Any],
+) -> RecordingData:
+    """Write `<split>/clip-<id>.tar` (atomically) and return its camera-frame truth."""
+    import tarfile
+
+    import cv2
+
+    name = f"clip-{clip_id:06d}"
+    truth = generate_recording(
+        "hot3d", name, seed=seed, duration_s=duration_s, fps=30.0, width=1408, height=1408, **gen_kw
+    )
+    n = truth.recording.num_frames
+    rgb_params = scaled_params(ARIA_RGB_PARAMS, CLIP_IMAGE_SCALE)
+    size = int(round(1408 * CLIP_IMAGE_SCALE))
+    cam_model = fisheye.camera_model_dict(rgb_params, size, size, "camera-rgb")
+    t_wc = truth.extras["camera_to_world"]
+    q_dc, tr_dc = ARIA_RGB_T_DEVICE_CAMERA
+    t_dc = rigid(quat_wxyz_to_matrix(np.array(q_dc)), np.array(tr_dc))
+    t_wd = t_wc @ invert_rigid(t_dc)
+    full_cam = {h: truth.extras[f"{h}_joints_full"].astype(np.float64) for h in ("left", "right")}
+    full_world = {h: apply_rigid(t_wc, full_cam[h]) for h in full_cam}
+    profile, poses = encode_umetrack(full_world, _scale_of(truth))
+    with_hands = quirks.get("hands", True)
+    present = {h: truth.frames.visible(h).any(axis=1) & with_hands for h in ("left", "right")}
+    vis = {h: present[h][:, None] & fisheye.in_image(full_cam[h], cam_model) for h in full_cam}
+    rgb_ts = (
+        57_000_000_000_000 + clip_id * 10_000_000_000 + np.round(np.arange(n) * 1e9 / 30.0).astype(np.int64)
+    )
+    sequence_id = f"P{seed % 10 + 1:04d}_c1c2c3c4"
+    ok_jpg, rgb_jpg = cv2.imencode(".jpg", np.zeros((size, size, 3), np.uint8))
+    ok_jpg2, slam_jpg = cv2.imencode(".jpg", np.zeros((480 // 8, 640 // 8), np.uint8))
+    assert ok_jpg and ok_jpg2
+
+    final = out_dir / split / f"{name}.tar"
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{name}.tar.tmp")
+    with tarfile.open(tmp, "w") as tar:
+        for i in range(n):
+            key = f"{i:06d}"
+            cams = {
+                "214-1": {
+                    "calibration": {
+                        "label": "camera-rgb", "stream_id": "214-1", "serial_number": "0450577b73",
+                        "image_width": size, "image_height": size,
+                        "projection_model_type": "CameraModelType.FISHEYE624", "projection_params": rgb_params,
+                        "T_device_from_camera": _pose_json(t_dc), "max_solid_angle": 1.7,
+                    },
+                    "T_world_from_camera": _pose_json(t_wc[i]),
+                }
+            }  # fmt: skip
+            for sid, t_ds in T_DEVICE_SLAM.items():
+                cams[sid] = {
+                    "calibration": {
+                        "label": "camera-slam-left" if sid == "1201-1" else "camera-slam-right", "stream_id": sid,
+                        "serial_number": "0072510f1b", "image_width": 80, "image_height": 60,
+                        "projection_model_type": "CameraModelType.FISHEYE624",
+                        "projection_params": scaled_params(SLAM_PARAMS, CLIP_IMAGE_SCALE),
+                        "T_device_from_camera": _pose_json(t_ds), "max_solid_angle": 2.0,
+                    },
+                    "T_world_from_camera": _pose_json(t_wd[i] @ t_ds),
+                }  # fmt: skip
+            info = {
+                "device": "Aria",
+                "image_timestamps_ns": {"214-1": int(rgb_ts[i]), "1201-1": int(rgb_ts[i] + SLAM_OFFSET_NS), "1201-2": int(rgb_ts[i] + SLAM_OFFSET_NS)},
+                "participant_id": sequence_id.split("_")[0],
+                "ref_timestamp_ns": int(rgb_ts[i]),
+                "sequence_id": sequence_id,
+            }  # fmt: skip
+            _tar_add(tar, f"{key}.image_214-1.jpg", rgb_jpg.tobytes())
+            _tar_add(tar, f"{key}.image_1201-1.jpg", slam_jpg.tobytes())
+            _tar_add(tar, f"{key}.image_1201-2.jpg", slam_jpg.tobytes())
+            _tar_add(tar, f"{key}.cameras.json", json.dumps(cams).encode())
+            if with_hands:
+                hands: dict[str, Any] = {}
+                for hand in ("left", "right"):
+                    if not present[hand][i]:
+                        if i % 2:
+                            hands[hand] = None  # a missing side is absent or null
+                        continue
+                    v = vis[hand][i]
+                    entry: dict[str, Any] = {
+                        "umetrack_pose": {
+                            "T_world_from_wrist": _pose_json(poses[hand]["wrist"][i]),
+                            "joint_angles": [float(a) for a in poses[hand]["angles"][i]],
+                        },
+                        "visibilities_modeled": {"214-1": float(v.mean())},
+                    }
+                    if v.any():
+                        uv = fisheye.project_points(full_cam[hand][i][v], cam_model)
+                        entry["boxes_amodal"] = {
+                            "214-1": [
+                                float(uv[:, 0].min()),
+                                float(uv[:, 1].min()),
+                                float(uv[:, 0].max()),
+                                float(uv[:, 1].max()),
+                            ]
+                        }
+                    hands[hand] = entry  # no mano_pose: as when MANO registration failed
+                _tar_add(tar, f"{key}.hands.json", json.dumps(hands).encode())
+            _tar_add(tar, f"{key}.objects.json", b"{}")
+            _tar_add(tar, f"{key}.hand_crops.json", b"{}")
+            _tar_add(tar, f"{key}.info.json", json.dumps(info).encode())
+        if with_hands:
+            _tar_add(
+                tar,
+                "__hand_shapes.json__",
+                json.dumps({"mano": [0.0] * 10, "umetrack": profile["hand_model"]}).encode(),
+            )
+    tmp.replace(final)
+
+    frames = HandFrames(
+        t_s=(rgb_ts - rgb_ts[0]) / 1e9,
+        left_joints=np.where(vis["left"][..., None], full_cam["left"], np.nan).astype(np.float32),
+        right_joints=np.where(vis["right"][..., None], full_cam["right"], np.nan).astype(np.float32),
+        left_visible=vis["left"],
+        right_visible=vis["right"],
+        source_ts_ns=rgb_ts.astype(np.int64),
+    )
+    K = fisheye.pinhole_intrinsics(cam_model)
+    rec = truth.recording.model_copy(
+        update={
+            "task": None, "environment": None, "subject": sequence_id.split("_")[0], "width": size, "height": size,
+            "fps": float(1e9 / np.median(np.diff(rgb_ts))), "intrinsics": [float(v) for v in K.reshape(-1)],
+            "camera_model": json.dumps(cam_model), "raw_uri": str(final),
+        }
+    )  # fmt: skip
+    extras = dict(truth.extras)
+    extras.update({"camera_to_world": t_wc, "generated_primitives": truth.primitives, "split": split})
+    return RecordingData(rec, frames, [], extras)
+
+
+def write_clip_index(out_dir: Path, clips: list[tuple[str, int]], truths: list[RecordingData]) -> None:
+    """clip_definitions.json and clip_splits.json beside the split folders."""
+    defs = {}
+    splits: dict[str, dict[str, list[int]]] = {}
+    for (split, cid), t in zip(clips, truths, strict=True):
+        ts = t.frames.source_ts_ns
+        defs[str(cid)] = {
+            "sequence_id": t.recording.subject + "_c1c2c3c4",
+            "device": "Aria",
+            "per_frame_timestamps_ns": [
+                {"214-1": int(v), "1201-1": int(v + SLAM_OFFSET_NS), "1201-2": int(v + SLAM_OFFSET_NS)}
+                for v in ts
+            ],
+        }
+        key = "train" if split.startswith("train") else "test_ht_pose"
+        splits.setdefault(key, {"Aria": [], "Quest3": []})["Aria"].append(cid)
+    (out_dir / "clip_definitions.json").write_text(json.dumps(defs))
+    (out_dir / "clip_splits.json").write_text(json.dumps(splits))
+
+
 def write_samples(
     out_dir: Path, seed: int = 0, num_recordings: int | None = None, duration_s: float = 4.0, **kw: Any
 ) -> list[RecordingData]:
@@ -502,4 +698,11 @@ def write_samples(
         nid = native_id if k < len(SEQUENCES) else f"{native_id[:-2]}{k:02d}"
         truths.append(write_sequence(out_dir, nid, seed + 101 * k, duration_s, {**gen_kw, **kw}, quirks))
     write_no_gt_sequence(out_dir)
-    return truths
+    clips_dir = out_dir / "clips"
+    clip_specs = CLIPS if num_recordings is None else CLIPS[:1]
+    clip_truths = [
+        write_clip(clips_dir, split, cid, seed + 7 * cid, duration_s, {**gen_kw, **kw}, quirks)
+        for split, cid, gen_kw, quirks in clip_specs
+    ]
+    write_clip_index(clips_dir, [(s, c) for s, c, _, _ in clip_specs], clip_truths)
+    return truths + clip_truths
