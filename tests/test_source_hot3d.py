@@ -302,6 +302,10 @@ def test_round_trip_visible_joints_and_masks(samples):
     for nid, truth in truths.items():
         assert round_trip_problems(got[nid], truth) == [], nid
         assert got[nid].recording.camera_model == truth.recording.camera_model
+    quest = got["P0002_273c2819"]
+    assert quest.extras["headset"] == "Quest3" and quest.extras["stream_id"] == "1201-1"
+    assert json.loads(quest.recording.camera_model)["label"] == "camera-slam-left"
+    assert (quest.recording.width, quest.recording.height) == (1280, 1024)
     absent = truths["P0009_5e6f7a8b"]
     assert not absent.frames.left_visible.any() and absent.frames.right_visible.any()
     both = truths["P0001_a1b2c3d4"].frames

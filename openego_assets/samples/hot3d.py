@@ -43,6 +43,25 @@ ARIA_RGB_PARAMS = [
 ARIA_RGB_T_DEVICE_CAMERA = ([0.9431785122262992, 0.3286754082265991, 0.03767550810144332, 0.031101867965789714],
                             [-0.0038260073816772273, -0.01272303558927869, -0.0031469770875251555])  # fmt: skip
 SLAM_PARAMS = [241.5, 318.4, 237.4] + [0.0] * 12
+# Quest3 camera-slam-left of the HOT3D toolkit's sample (P0002_273c2819 camera_models.json): 16 values.
+QUEST_SLAM_LEFT = {
+    "T_Device_Camera": {
+        "quaternion_wxyz": [-0.44995020258640295, 0.4002398518639525, -0.5571697905977196, 0.5717645499833561],
+        "translation_xyz": [0.02676488494873047, -0.1293854675292969, -0.03089171028137207],
+    },
+    "imageHeight": 1024,
+    "imageWidth": 1280,
+    "label": "camera-slam-left",
+    "maxSolidAngle": 1.4847613418777272,
+    "projectionModelType": "CameraModelType.FISHEYE624",
+    "projectionParams": [
+        504.5934753417969, 504.5934753417969, 638.3945922851562, 509.4228515625, 0.043982941657304764,
+        -0.0448598638176918, 0.01613209955394268, -0.010928832925856113, 0.003512823488563299,
+        -0.0005242147017270327, 0.00047754947445355356, -4.744782927446067e-05, 0.0, 0.0, 0.0, 0.0,
+    ],
+    "serialNumber": "21367848_11:mono10bit",
+    "stream_id": "1201-1",
+}  # fmt: skip
 SLAM_OFFSET_NS = 90_813  # SLAM exposures follow the RGB one by ~90 us
 HEADSET_HEADER = "object_uid,timestamp[ns],t_wo_x[m],t_wo_y[m],t_wo_z[m],q_wo_w,q_wo_x,q_wo_y,q_wo_z"
 BOX_HEADER = "stream_id,hand_index,timestamp[ns],x_min[pixel],x_max[pixel],y_min[pixel],y_max[pixel],visibility_ratio[%]"
@@ -52,6 +71,7 @@ FLIP_X = np.diag([-1.0, 1.0, 1.0])
 SEQUENCES: list[tuple[str, dict[str, Any], dict[str, Any]]] = [
     ("P0001_a1b2c3d4", {}, {"masks": True}),
     ("P0009_5e6f7a8b", {"absent_hand": "left"}, {"masks": False}),  # timestamps from box2d_hands.csv only
+    ("P0002_273c2819", {}, {"masks": True, "headset": "Quest3"}),  # camera_models.json, stream 1201-1
 ]
 NO_GT_SEQUENCE = "P0004_0badc0de"  # test split: metadata says no ground truth, no hand files
 
@@ -321,14 +341,23 @@ def write_sequence(
 ) -> RecordingData:
     """Write one sequence folder (atomically: a temporary folder, then rename) and return its truth."""
     rng = np.random.default_rng(seed + 17)
-    width = height = 1408
+    quest = quirks.get("headset") == "Quest3"
+    width, height = (QUEST_SLAM_LEFT["imageWidth"], QUEST_SLAM_LEFT["imageHeight"]) if quest else (1408, 1408)
+    stream = "1201-1" if quest else "214-1"  # the stream whose frames the recording has
     truth = generate_recording(
         "hot3d", native_id, seed=seed, duration_s=duration_s, fps=30.0, width=width, height=height, **gen_kw
     )
     n = truth.recording.num_frames
-    cam_model = fisheye.camera_model_dict(ARIA_RGB_PARAMS, width, height, "camera-rgb")
     t_wc = truth.extras["camera_to_world"]
-    q_dc, tr_dc = ARIA_RGB_T_DEVICE_CAMERA
+    if quest:
+        cam_model = fisheye.camera_model_dict(
+            QUEST_SLAM_LEFT["projectionParams"], width, height, "camera-slam-left"
+        )
+        q_dc = QUEST_SLAM_LEFT["T_Device_Camera"]["quaternion_wxyz"]
+        tr_dc = QUEST_SLAM_LEFT["T_Device_Camera"]["translation_xyz"]
+    else:
+        cam_model = fisheye.camera_model_dict(ARIA_RGB_PARAMS, width, height, "camera-rgb")
+        q_dc, tr_dc = ARIA_RGB_T_DEVICE_CAMERA
     t_dc = rigid(quat_wxyz_to_matrix(np.array(q_dc)), np.array(tr_dc))
     t_wd = t_wc @ invert_rigid(t_dc)
     full_cam = {h: truth.extras[f"{h}_joints_full"].astype(np.float64) for h in ("left", "right")}
@@ -355,7 +384,7 @@ def write_sequence(
                     "umetrack_hand_pose_gt": True,
                     "object_pose_gt": True,
                 },
-                "headset": "Aria",
+                "headset": "Quest3" if quest else "Aria",
                 "participant_id": native_id.split("_")[0],
                 "recording_name": native_id,
             },
@@ -365,7 +394,8 @@ def write_sequence(
     # Headset: one row per image timestamp of every stream; the SLAM rows hold the next frame's pose.
     rows = [HEADSET_HEADER]
     for i in range(n):
-        for ts, m in ((rgb_ts[i], t_wd[i]), (slam_ts[i], t_wd[min(i + 1, n - 1)])):
+        entries = [(rgb_ts[i], t_wd[i])] + ([] if quest else [(slam_ts[i], t_wd[min(i + 1, n - 1)])])
+        for ts, m in entries:
             q = matrix_to_quat_wxyz(m[:3, :3])
             rows.append(
                 ",".join(
@@ -378,7 +408,8 @@ def write_sequence(
     # Hands: interleaved RGB / SLAM entries; a missing hand is a missing "0"/"1" key.
     lines = []
     for i in range(n):
-        for ts, k, shift in ((rgb_ts[i], i, 0.0), (slam_ts[i], min(i + 1, n - 1), 0.003)):
+        entries = [(rgb_ts[i], i, 0.0)] + ([] if quest else [(slam_ts[i], min(i + 1, n - 1), 0.003)])
+        for ts, k, shift in entries:
             hp = {}
             for hand, key in (("left", "0"), ("right", "1")):
                 if not present[hand][k]:
@@ -393,8 +424,12 @@ def write_sequence(
             lines.append(json.dumps({"timestamp_ns": int(ts), "hand_poses": hp}))
     _write_text(tmp / "umetrack_hand_pose_trajectory.jsonl", "\n".join(lines) + "\n")
     _write_text(tmp / "umetrack_hand_user_profile.json", json.dumps(profile))
-    calib = [_calibration_line(113_585_202_412 + 33_333 * i, t_dc, ARIA_RGB_PARAMS) for i in range(3)]
-    _write_text(tmp / "mps" / "slam" / "online_calibration.jsonl", "\n".join(calib) + "\n")
+    if quest:
+        right_cam = {**QUEST_SLAM_LEFT, "label": "camera-slam-right", "stream_id": "1201-2"}
+        _write_text(tmp / "camera_models.json", json.dumps([QUEST_SLAM_LEFT, right_cam], indent=4))
+    else:
+        calib = [_calibration_line(113_585_202_412 + 33_333 * i, t_dc, ARIA_RGB_PARAMS) for i in range(3)]
+        _write_text(tmp / "mps" / "slam" / "online_calibration.jsonl", "\n".join(calib) + "\n")
 
     # Truth as the format carries it: a tracked hand's joint is visible where it projects into the image.
     vis = {h: present[h][:, None] & fisheye.in_image(full_cam[h], cam_model) for h in full_cam}
@@ -402,21 +437,25 @@ def write_sequence(
     box_rows = [BOX_HEADER]
     for i in range(n):
         for hand, idx in (("left", 0), ("right", 1)):
-            for stream, ts in (("214-1", rgb_ts[i]), ("1201-1", slam_ts[i]), ("1201-2", slam_ts[i])):
-                v = vis[hand][i]
-                if stream == "214-1" and v.any():
-                    uv = fisheye.project_points(full_cam[hand][i][v], cam_model)
-                    lo, hi = np.floor(uv.min(0)), np.ceil(uv.max(0))
-                    box_rows.append(f"{stream},{idx},{int(ts)},{lo[0]},{hi[0]},{lo[1]},{hi[1]},{v.mean()}")
-                elif stream == "214-1":
-                    box_rows.append(f"{stream},{idx},{int(ts)},,,,,0.0")
+            v = vis[hand][i]
+            if v.any():
+                uv = fisheye.project_points(full_cam[hand][i][v], cam_model)
+                lo, hi = np.floor(uv.min(0)), np.ceil(uv.max(0))
+                box_rows.append(f"{stream},{idx},{int(rgb_ts[i])},{lo[0]},{hi[0]},{lo[1]},{hi[1]},{v.mean()}")
+            else:
+                box_rows.append(f"{stream},{idx},{int(rgb_ts[i])},,,,,0.0")
     _write_text(tmp / "box2d_hands.csv", "\n".join(box_rows) + "\n")
     if quirks.get("masks", True):
         mask_rows = ["timestamp[ns],stream_id,mask"]
         for i in range(n):
-            mask_rows.append(f"{int(rgb_ts[i])},214-1,{present['left'][i] or present['right'][i]}")
-            mask_rows.append(f"{int(slam_ts[i])},1201-1,True")
-            mask_rows.append(f"{int(slam_ts[i])},1201-2,True")
+            tracked = present["left"][i] or present["right"][i]
+            if quest:
+                mask_rows.append(f"{int(rgb_ts[i])},1201-1,{tracked}")
+                mask_rows.append(f"{int(rgb_ts[i])},1201-2,{tracked}")
+            else:
+                mask_rows.append(f"{int(rgb_ts[i])},214-1,{tracked}")
+                mask_rows.append(f"{int(slam_ts[i])},1201-1,True")
+                mask_rows.append(f"{int(slam_ts[i])},1201-2,True")
         for name in ("mask_hand_pose_available", "mask_headset_pose_available"):
             _write_text(tmp / "masks" / f"{name}.csv", "\n".join(mask_rows) + "\n")
     obj_rows = [HEADSET_HEADER]
