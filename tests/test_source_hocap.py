@@ -149,7 +149,18 @@ def _shift_fingers(mp):
     mp.setattr(mano, "TO_CANONICAL_21", tuple(order))
 
 
+def _invert_rs_extrinsics(mp):
+    original = hocap._mat34
+
+    def inverted(values, path, key):
+        m = original(values, path, key)
+        return m if key.startswith("tag_") else np.linalg.inv(m)
+
+    mp.setattr(hocap, "_mat34", inverted)
+
+
 KEYPOINT_MISTAKES = {
+    "realsense_extrinsics_inverted": _invert_rs_extrinsics,
     "world_frame_as_camera": lambda mp: mp.setattr(
         hocap, "invert_rigid", lambda m: np.broadcast_to(np.eye(4), np.shape(m)).copy()
     ),
