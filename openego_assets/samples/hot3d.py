@@ -498,7 +498,6 @@ def write_sequence(
         {
             "camera_to_world": t_wc,
             "T_device_camera": t_dc,
-            "objects_world": True,
             "generated_primitives": truth.primitives,
         }
     )

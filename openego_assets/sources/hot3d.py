@@ -1,11 +1,13 @@
-"""HOT3D reader, full (VRS/MPS) layout: one folder per sequence, `<participant>_<hash>/`.
+"""HOT3D reader: the full (VRS/MPS) layout, one folder per sequence `<participant>_<hash>/`, and
+the HOT3D-Clips layout, `<split>/clip-<id>.tar` (per-frame cameras/hands/info JSON).
 
 Frames are the timestamps of one image stream (Aria RGB `214-1` by default); the hand and
 headset files interleave the entries of every stream, so each frame takes the entry with the
 nearest timestamp (within `max_time_offset_ns`). Camera = T_world_device(t) @ T_device_camera
 from `mps/slam/online_calibration.jsonl` (Aria; first calibration of the camera's label) or
 `camera_models.json` (Quest3); joints go world -> camera by its inverse. Hands come from UmeTrack
-forward kinematics of `umetrack_hand_user_profile.json` (no MANO licence needed).
+forward kinematics of `umetrack_hand_user_profile.json` (clips: `__hand_shapes.json__`), so no
+MANO licence is needed. Clips carry T_world_from_camera per frame and stream directly.
 """
 
 from __future__ import annotations
