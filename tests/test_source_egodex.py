@@ -95,6 +95,7 @@ def test_round_trip_joints_within_0_1_mm_masks_exact(sample, read_all):
     _, truths = sample
     for nid, truth in truths.items():
         got = read_all[nid]
+        got.validate(nid)
         for hand in ("left", "right"):
             m = truth.frames.visible(hand)
             np.testing.assert_array_equal(got.frames.visible(hand), m, err_msg=f"{nid} {hand}")

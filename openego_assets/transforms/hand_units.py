@@ -16,16 +16,15 @@ MEDIAN_BONE_RANGE_M = (0.01, 0.12)
 
 def median_bone_length_m(joints: np.ndarray, visible: np.ndarray) -> float:
     """Median length of all bones whose two ends are visible; NaN when none is."""
+    seen = np.flatnonzero(visible.any(axis=1))
+    if len(seen) > 16:  # a sample of frames is enough to tell meters from millimeters
+        seen = seen[:: len(seen) // 16 + 1]
+    joints, visible = joints[seen], visible[seen]
     parents = np.array([p for p, _ in BONES])
     children = np.array([c for _, c in BONES])
     both = visible[:, parents] & visible[:, children]
     if not both.any():
         return float("nan")
-    if len(joints) > 64:  # a sample of frames is enough to tell meters from millimeters
-        step = len(joints) // 64 + 1
-        joints, both = joints[::step], both[::step]
-        if not both.any():
-            return float("nan")
     lengths = np.linalg.norm(joints[:, children] - joints[:, parents], axis=-1)
     return float(np.median(lengths[both]))
 
