@@ -28,6 +28,8 @@ class DepthSampling:
     max_depth_m: float = 2.0
     min_valid_fraction: float = 0.25  # fewer valid pixels than this: a hole, no depth
     edge_m: float = 0.03  # a window spanning more than this is an edge: keep the nearest layer
+    # Depth sees the skin; a joint center lies about a finger radius behind it, along the ray.
+    surface_offset_m: float = 0.0
 
 
 def landmarks_to_pixels(landmarks: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -77,7 +79,10 @@ def backproject_hand(
     in_image = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     z = robust_depth(depth_m, uv, sampling)
     visible = in_image & np.isfinite(z)
-    joints[visible] = back_project(uv[visible], z[visible], K)
+    pts = back_project(uv[visible], z[visible], K)
+    if sampling.surface_offset_m:
+        pts = pts + sampling.surface_offset_m * pts / np.linalg.norm(pts, axis=-1, keepdims=True)
+    joints[visible] = pts
     return joints, visible
 
 

@@ -1,9 +1,15 @@
 """MediaPipe Tasks HandLandmarker over the frames of one recording (VIDEO running mode).
 
-Handedness is reported as MediaPipe gives it. MediaPipe's label assumes a mirrored (selfie)
-image; on an egocentric, unmirrored frame the label of a real hand is the opposite side
-(`handedness="swap"`). Drawn hands have no palm/back, so their label is unreliable: the
-`handedness="position"` setting assigns sides by where the hand is in the image instead.
+Which detection is the left hand is a setting (`handedness`), because the evidence disagrees:
+- "as_reported": MediaPipe's label. Its docs say the label assumes a mirrored (selfie) image;
+  on an unmirrored egocentric frame a real hand would then get the opposite label ("swap").
+  Users report both behaviours for the Tasks API (google-ai-edge/mediapipe#4803).
+- "chirality": from the landmarks' own geometry, assuming the back of the hand faces the camera
+  (the egocentric view of hands working on a table): seen from the back with fingers up, a
+  right hand's index knuckle is left of its little knuckle. Drawn hands have no palm/back
+  texture, so MediaPipe's label on them is noise (shared docs); chirality is not.
+- "position": left half of the image is the left hand.
+Two detections of one hand (overlapping landmarks) are merged, keeping the better score.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ import numpy as np
 from openego_assets.detection.model import require_model
 from schemas.joints import NUM_JOINTS
 
-HANDEDNESS_MODES = ("as_reported", "swap", "position")
+HANDEDNESS_MODES = ("as_reported", "swap", "chirality", "position")
+DUPLICATE_PX_FRACTION = 0.04  # two detections whose wrists and knuckles are this close are one hand
 
 
 @dataclass
@@ -42,11 +49,44 @@ class Detection:
     score: float
 
 
+def chirality(landmarks: np.ndarray) -> float:
+    """> 0 for a left hand, < 0 for a right hand, seen from the back (normalized image coords)."""
+    f = landmarks[9] - landmarks[0]  # wrist -> middle knuckle
+    d = landmarks[5] - landmarks[17]  # little knuckle -> index knuckle
+    return float(f[0] * d[1] - f[1] * d[0])
+
+
+def _dedupe(detections: list[Detection]) -> list[Detection]:
+    keep: list[Detection] = []
+    for d in sorted(detections, key=lambda d: -d.score):
+        same = any(
+            np.median(np.linalg.norm(d.landmarks[[0, 5, 9, 13, 17]] - k.landmarks[[0, 5, 9, 13, 17]], axis=1))
+            < DUPLICATE_PX_FRACTION
+            for k in keep
+        )
+        if not same:
+            keep.append(d)
+    return keep
+
+
 def assign_sides(detections: list[Detection], handedness: str = "as_reported") -> FrameLandmarks:
     """Map detections to left/right per the handedness setting; the better score wins a tie."""
     if handedness not in HANDEDNESS_MODES:
         raise ValueError(f"handedness must be one of {HANDEDNESS_MODES}, got {handedness!r}")
+    detections = _dedupe(detections)
     out = FrameLandmarks()
+    if handedness == "chirality":
+        if len(detections) >= 2:
+            a, b = sorted(detections[:2], key=lambda d: -chirality(d.landmarks))  # a: most left-like
+            if (chirality(a.landmarks) > 0) == (chirality(b.landmarks) > 0):  # both claim one side
+                a, b = sorted(detections[:2], key=lambda d: float(d.landmarks[0, 0]))
+            out.left, out.left_score, out.right, out.right_score = a.landmarks, a.score, b.landmarks, b.score
+        elif detections:
+            d = detections[0]
+            side = "left" if chirality(d.landmarks) > 0 else "right"
+            setattr(out, side, d.landmarks)
+            setattr(out, f"{side}_score", d.score)
+        return out
     if handedness == "position" and len(detections) == 2:
         a, b = sorted(detections, key=lambda d: float(d.landmarks[0, 0]))
         out.left, out.left_score, out.right, out.right_score = a.landmarks, a.score, b.landmarks, b.score

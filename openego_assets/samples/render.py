@@ -1,7 +1,9 @@
 """Draw sample video frames from ground truth: a table, coloured objects and both hands.
 
-Hands follow what the MediaPipe palm detector needs on drawn hands (shared docs): a forearm,
-a filled palm and fingers about 0.024 m wide, all scaled by depth.
+Hands are ray-cast 3D capsules (fingers ~2 cm thick, a palm fan, a forearm) with Lambertian
+shading: flat 2D drawings are rarely found by the MediaPipe palm detector (shared docs: it
+wants an arm and thick fingers; measured here, shading is what makes it fire reliably). The
+same ray cast gives an exact depth map of the hand surface, registered to the image.
 """
 
 from __future__ import annotations
@@ -61,6 +63,135 @@ def draw_object(img: np.ndarray, name: str, pos: np.ndarray, K: np.ndarray) -> N
         cv2.rectangle(img, (c[0] - r, c[1] - r), (c[0] + r, c[1] + r), color, -1)
 
 
+# Capsule radii (m): fingers thin toward the tip; the palm is a fan of thick capsules.
+_FINGER_RADIUS = (0.0105, 0.0095, 0.0085, 0.0078)  # segment k of a finger chain (from the base)
+_PALM_RADIUS = 0.0135
+_ARM_RADIUS = 0.028
+_LIGHT = np.array([0.25, -0.55, -0.8]) / np.linalg.norm([0.25, -0.55, -0.8])  # toward the light
+
+
+def hand_capsules(joints: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(a, b, radius) capsules of one hand (21, 3) in the camera frame."""
+    wrist = joints[0]
+    elbow = wrist - 2.6 * (joints[9] - wrist)
+    caps = [(elbow, wrist, _ARM_RADIUS)]
+    caps += [(wrist, joints[i], _PALM_RADIUS) for i in (5, 9, 13, 17)]
+    caps += [(wrist, joints[1], _FINGER_RADIUS[0])]
+    caps += [(joints[a], joints[b], _PALM_RADIUS * 0.9) for a, b in ((5, 9), (9, 13), (13, 17))]
+    caps += [(0.5 * (wrist + joints[5]), 0.5 * (wrist + joints[17]), _PALM_RADIUS)]
+    for chain in FINGER_CHAINS.values():
+        pts = [joints[c] for c in chain]
+        for k, (a, b) in enumerate(zip(pts[:-1], pts[1:], strict=True)):
+            caps.append((a, b, _FINGER_RADIUS[k + (chain[0] != 1)]))
+    return caps
+
+
+def _ray_capsules(rays: np.ndarray, caps: list[tuple[np.ndarray, np.ndarray, float]]):
+    """Nearest hit distance t (P,) (inf if none) and unit normal (P, 3) of rays from the origin."""
+    t_best = np.full(len(rays), np.inf)
+    n_best = np.zeros_like(rays)
+    for a, b, r in caps:
+        ba = b - a
+        oa = -a
+        baba = ba @ ba
+        bard = rays @ ba
+        baoa = oa @ ba
+        rdoa = rays @ oa
+        oaoa = oa @ oa
+        qa = baba - bard * bard
+        qb = baba * rdoa - baoa * bard
+        qc = baba * oaoa - baoa * baoa - r * r * baba
+        h = qb * qb - qa * qc
+        t = np.full(len(rays), np.inf)
+        ok = (h >= 0) & (qa > 1e-12)
+        tb = np.where(ok, (-qb - np.sqrt(np.maximum(h, 0))) / np.where(qa > 1e-12, qa, 1.0), np.inf)
+        y = baoa + tb * bard
+        body = ok & (y > 0) & (y < baba)
+        t[body] = tb[body]
+        # End caps (spheres at a and b) where the body was missed.
+        for c in (a, b):
+            bc = rays @ c
+            hc = bc * bc - (c @ c - r * r)
+            tc = bc - np.sqrt(np.maximum(hc, 0))
+            cap = (hc >= 0) & (tc > 0) & (tc < t)
+            t[cap] = tc[cap]
+        t[t <= 1e-3] = np.inf
+        hit = t < t_best
+        if hit.any():
+            p = rays[hit] * t[hit, None]
+            s = np.clip(((p - a) @ ba) / max(baba, 1e-12), 0.0, 1.0)
+            n = p - (a + s[:, None] * ba)
+            n_best[hit] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            t_best[hit] = t[hit]
+    return t_best, n_best
+
+
+def raycast_hands(
+    K: np.ndarray, width: int, height: int, hands: list[tuple[np.ndarray, tuple[int, int, int]]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray-cast hands: (H, W) z-depth (inf off the hands), (H, W, 3) shaded BGR, (H, W) hit mask."""
+    depth = np.full((height, width), np.inf)
+    color = np.zeros((height, width, 3))
+    for joints, skin in hands:
+        if not np.isfinite(joints).all() or (joints[:, 2] <= 0.05).any():
+            continue
+        caps = hand_capsules(np.asarray(joints, np.float64))
+        # Only rays through the hand's (generous) image box; the forearm may leave the image.
+        pts = np.concatenate([np.stack([a, b]) for a, b, _ in caps])
+        pts = pts[pts[:, 2] > 0.05]
+        uv = pts[:, :2] / pts[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        pad = K[0, 0] * _ARM_RADIUS / max(pts[:, 2].min(), 0.05) + 2
+        u0, v0 = np.floor(uv.min(0) - pad).astype(int)
+        u1, v1 = np.ceil(uv.max(0) + pad).astype(int)
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width), min(v1, height)
+        if u0 >= u1 or v0 >= v1:
+            continue
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(uu.shape)], -1).reshape(
+            -1, 3
+        )
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        t, n = _ray_capsules(rays, caps)
+        z = (t * rays[:, 2]).reshape(uu.shape)
+        lam = np.clip(n @ _LIGHT, 0.0, 1.0)
+        rim = np.clip(-(n * rays).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
+        shade = (0.30 + 0.60 * lam + 0.25 * rim).reshape(uu.shape)
+        sub_d = depth[v0:v1, u0:u1]
+        near = z < sub_d
+        sub_d[near] = z[near]
+        sub_c = color[v0:v1, u0:u1]
+        sub_c[near] = np.clip(np.asarray(skin, float)[None] * shade[near][:, None], 0, 255)
+    mask = np.isfinite(depth)
+    return depth, color, mask
+
+
+def render_rgbd(
+    K: np.ndarray,
+    width: int,
+    height: int,
+    left: np.ndarray | None,
+    right: np.ndarray | None,
+    objects: dict[str, np.ndarray] | None = None,
+    table_depth_m: float = 0.9,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One BGR frame (table, objects, shaded hands) and its registered float32 depth in meters.
+
+    The depth is the hands' surface over a fronto-parallel table at `table_depth_m` (objects are
+    drawn flat on the table and are not in the depth map).
+    """
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = TABLE
+    for name, pos in (objects or {}).items():
+        draw_object(img, name, pos, K)
+    hands = [
+        (np.asarray(j, np.float64), SKIN[h]) for h, j in (("left", left), ("right", right)) if j is not None
+    ]
+    depth, color, mask = raycast_hands(K, width, height, hands)
+    img[mask] = color[mask].astype(np.uint8)
+    out_depth = np.where(mask, depth, table_depth_m).astype(np.float32)
+    return img, out_depth
+
+
 def render_frame(
     K: np.ndarray,
     width: int,
@@ -70,16 +201,19 @@ def render_frame(
     objects: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray:
     """One BGR frame: table, objects (name -> (3,) camera-frame position), then the hands."""
-    img = np.empty((height, width, 3), np.uint8)
-    img[:] = TABLE
-    for name, pos in (objects or {}).items():
-        draw_object(img, name, pos, K)
-    # Nearer hand last, so it occludes the farther one.
-    hands = [(h, j) for h, j in (("left", left), ("right", right)) if j is not None]
-    hands.sort(key=lambda hj: -float(np.nanmean(hj[1][:, 2])) if np.isfinite(hj[1]).any() else 0.0)
-    for h, j in hands:
-        draw_hand(img, j, K, SKIN[h])
-    return img
+    return render_rgbd(K, width, height, left, right, objects)[0]
+
+
+def render_depth(
+    K: np.ndarray,
+    width: int,
+    height: int,
+    left: np.ndarray | None,
+    right: np.ndarray | None,
+    table_depth_m: float = 0.9,
+) -> np.ndarray:
+    """(H, W) float32 depth in meters registered to render_frame's image."""
+    return render_rgbd(K, width, height, left, right, None, table_depth_m)[1]
 
 
 def write_video(path: str | Path, frames: list[np.ndarray] | np.ndarray, fps: float) -> Path:
