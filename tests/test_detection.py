@@ -11,7 +11,7 @@ from openego_assets.detection.backproject import (
     landmarks_to_pixels,
     robust_depth,
 )
-from openego_assets.detection.landmarker import Detection, assign_sides
+from openego_assets.detection.landmarker import Detection, assign_sides, chirality
 from openego_assets.transforms.geometry import project_pinhole
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]])
@@ -62,10 +62,21 @@ def test_pixels_from_normalized_landmarks():
     np.testing.assert_allclose(landmarks_to_pixels(np.array([[0.5, 0.25]]), 640, 480), [[320.0, 120.0]])
 
 
-def _det(x_wrist: float, label: str, score: float) -> Detection:
-    lm = np.full((21, 2), 0.5)
-    lm[0, 0] = x_wrist
-    return Detection(lm, label, score)
+def _hand_landmarks(x_wrist: float, side: str) -> np.ndarray:
+    """A schematic hand seen from the back, fingers up the image; the thumb side depends on `side`."""
+    lm = np.zeros((21, 2))
+    s = 1.0 if side == "right" else -1.0  # a right hand's index knuckle is left of its little one
+    lm[0] = [x_wrist, 0.8]
+    for f, dx in enumerate((-0.06, -0.02, 0.02, 0.06)):  # index, middle, ring, little
+        for k in range(4):
+            lm[5 + 4 * f + k] = [x_wrist + s * dx, 0.6 - 0.05 * k]
+    for k in range(4):
+        lm[1 + k] = [x_wrist - s * (0.05 + 0.02 * k), 0.75 - 0.04 * k]
+    return lm
+
+
+def _det(x_wrist: float, label: str, score: float, side: str = "right") -> Detection:
+    return Detection(_hand_landmarks(x_wrist, side), label, score)
 
 
 def test_handedness_settings():
@@ -81,3 +92,15 @@ def test_handedness_settings():
     assert dup.left[0, 0] == 0.7 and dup.right is None
     with pytest.raises(ValueError):
         assign_sides([a], "mirror")
+
+
+def test_chirality_and_duplicates():
+    left, right = _det(0.7, "Right", 0.9, "left"), _det(0.3, "Right", 0.8, "right")
+    assert chirality(left.landmarks) > 0 > chirality(right.landmarks)
+    ch = assign_sides([left, right], "chirality")  # crossed hands: the labels and positions both lie
+    assert ch.left is left.landmarks and ch.right is right.landmarks
+    one = assign_sides([left], "chirality")
+    assert one.left is left.landmarks and one.right is None
+    twin = Detection(left.landmarks + 0.005, "Left", 0.5)  # MediaPipe reporting one hand twice
+    merged = assign_sides([left, twin], "as_reported")
+    assert merged.right is left.landmarks and merged.left is None
