@@ -257,3 +257,25 @@ def test_wrong_shapes_and_missing_calibration(copy_root):
     with pytest.raises(ReaderError) as e:
         _read(copy_root, LEFT_ONLY)
     assert e.value.file == str(meta) and "hololens" in e.value.reason
+
+
+def test_missing_hand_in_one_camera_is_taken_from_the_next(copy_root, samples):
+    _, truths, _ = samples
+    truth = truths[BOTH]
+    i = int(np.argmax(truth.frames.right_visible.all(axis=1)))  # a frame where the right hand is tracked
+    first = _seq(copy_root) / "105322251564" / f"label_{i:06d}.npz"
+    if not first.exists():
+        i += 1
+        first = _seq(copy_root) / "105322251564" / f"label_{i:06d}.npz"
+    with np.load(first) as z:
+        data = dict(z)
+    data["hand_joints_3d"][0] = -1.0  # right hand (mano_sides [right, left]) missing in this camera only
+    np.savez(first, **data)
+    got = _read(copy_root, BOTH)
+    assert got.frames.right_visible[i].all()
+    assert round_trip_problems(got, truth) == []
+    pinned = _read(copy_root, BOTH, keypoint_serial="105322251564")
+    assert (
+        not pinned.frames.right_visible[i].any()
+        and pinned.frames.left_visible[i].all() == truth.frames.left_visible[i].all()
+    )

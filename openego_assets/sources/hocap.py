@@ -98,7 +98,8 @@ class HOCapReader:
         (current toolkit, default False).
       label_hand_order: first axis of hand_joints_3d follows "mano_sides" (default) or is always
         ["right", "left"] ("right_left").
-      keypoint_serial: RealSense serial whose labels to use (default: the first serial with a label).
+      keypoint_serial: RealSense serial whose labels to use (default: per frame and hand, the first
+        serial, in meta.yaml order, whose label has that hand).
       visibility: "tracked" (a hand's 21 joints whenever it has a value) or "in_image" (also inside
         the PV image).
     """
@@ -180,7 +181,10 @@ class HOCapReader:
         serials = [self.keypoint_serial] if self.keypoint_serial else list(world_from_rs)
         out = {h: np.full((n, NUM_JOINTS, 3), np.nan) for h in ("left", "right")}
         for i in range(n):
+            wanted = set(sides)
             for s in serials:
+                if not wanted:
+                    break
                 path = seq / s / f"label_{i:06d}.npz"
                 if not path.is_file():
                     continue
@@ -197,12 +201,12 @@ class HOCapReader:
                         f"hand_joints_3d has shape {kp.shape}, expected ({len(order)}, 21, 3) for hands {order}",
                     )
                 for row, hand in enumerate(order):
-                    if hand not in sides or missing_rows(kp[row]):
-                        continue
+                    if hand not in wanted or missing_rows(kp[row]):
+                        continue  # -1 here: another camera's label may still have this hand
                     if not np.isfinite(kp[row]).all():
                         raise ReaderError(path, f"{hand} hand row is neither -1 (missing) nor finite")
                     out[hand][i] = apply_rigid(world_from_rs[s], kp[row])
-                break
+                    wanted.discard(hand)
         return out
 
     def _mano_layer(self, side: str):
