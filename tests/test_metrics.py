@@ -37,7 +37,7 @@ def test_vectorized_metrics_equal_plain_reference(seed: int, t: int) -> None:
     pred, target, mask = _random_case(np.random.default_rng(seed), 7, t, 4)
     assert aed(pred, target, mask) == pytest.approx(aed_reference(pred, target, mask), rel=1e-12)
     assert fed(pred, target, mask) == pytest.approx(fed_reference(pred, target, mask), rel=1e-12)
-    assert dtw(pred, target, mask) == pytest.approx(dtw_reference(pred, target, mask), rel=1e-12)
+    assert dtw(pred, target, mask) == pytest.approx(dtw_reference(pred, target, mask), rel=1e-9)
 
 
 def test_dtw_chunking_does_not_change_result(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -88,7 +88,7 @@ def test_dtw_drops_target_steps_without_visible_joint() -> None:
     dropped = np.delete(np.arange(6), 3)
     # Same as aligning the full prediction against the target without step 3.
     expected = dtw_reference(pred, target[:, dropped], mask[:, dropped])
-    assert dtw(pred, target, mask) == pytest.approx(expected, rel=1e-12)
+    assert dtw(pred, target, mask) == pytest.approx(expected, rel=1e-9)
 
 
 def test_windows_without_visible_joints_are_excluded_and_all_empty_is_nan() -> None:
@@ -109,3 +109,14 @@ def test_shape_errors_are_clear() -> None:
         aed(np.zeros((1, 2, 3, 3)), np.zeros((1, 2, 3, 3)), np.ones((1, 2), bool))
     with pytest.raises(ValueError, match="pred"):
         aed(np.zeros((1, 2, 3, 3)), np.zeros((1, 2, 4, 3)), np.ones((1, 2, 3), bool))
+
+
+def test_per_window_values_aggregate_to_the_metrics() -> None:
+    from training.metrics import per_window
+
+    pred, target, mask = _random_case(np.random.default_rng(7), 8, 6, 3)
+    w = per_window(pred, target, mask)
+    assert np.nanmean(w["aed"]) == pytest.approx(aed(pred, target, mask), rel=1e-12)
+    assert np.nanmean(w["fed"]) == pytest.approx(fed(pred, target, mask), rel=1e-12)
+    assert np.nanmean(w["dtw"]) == pytest.approx(dtw(pred, target, mask), rel=1e-12)
+    assert np.isnan(w["aed"][1]) and np.isnan(w["dtw"][1]) and np.isnan(w["fed"][2])

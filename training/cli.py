@@ -2,8 +2,73 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import typer
+
+
+def _data_dir(data_dir: str | None) -> str:
+    if data_dir:
+        return data_dir
+    from orchestration.resources import load_platform_config
+
+    return load_platform_config().data_dir
 
 
 def register(app: typer.Typer) -> None:
     """Add the training commands to the main CLI."""
+
+    @app.command("train")
+    def train_cmd(
+        data_dir: str = typer.Option(None, "--data-dir", help="warehouse folder (default: platform config)"),
+        device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+        steps: int = typer.Option(None, "--steps", help="optimizer steps"),
+        batch_size: int = typer.Option(None, "--batch-size"),
+        text_encoder: str = typer.Option(None, "--text-encoder", help="minilm (default) or hash"),
+        holdout_by: str = typer.Option(None, "--holdout-by", help="recording, subject or environment"),
+        seed: int = typer.Option(None, "--seed"),
+        config: Path = typer.Option(None, "--config", help="JSON file with TrainConfig fields"),
+        evaluate_after: bool = typer.Option(True, "--evaluate/--no-evaluate", help="evaluate when done"),
+    ) -> None:
+        """Train the language-conditioned policy on the warehouse; writes <data-dir>/models/<model_id>/."""
+        from training.config import TrainConfig
+        from training.train import train
+
+        fields = json.loads(config.read_text()) if config else {}
+        given = {
+            "data_dir": _data_dir(data_dir),
+            "device": device,
+            "steps": steps,
+            "batch_size": batch_size,
+            "text_encoder": text_encoder,
+            "holdout_by": holdout_by,
+            "seed": seed,
+        }
+        fields.update({k: v for k, v in given.items() if v is not None})
+        cfg = TrainConfig.model_validate(fields)
+        result = train(cfg, log=typer.echo)
+        typer.echo(f"model_id {result.model_id}  final loss {result.losses[-1]:.6f}  {result.seconds:.1f} s")
+        if evaluate_after:
+            _evaluate(cfg.data_dir, result.model_id, device, None)
+
+    @app.command("evaluate")
+    def evaluate_cmd(
+        data_dir: str = typer.Option(None, "--data-dir", help="warehouse folder (default: platform config)"),
+        model_id: str = typer.Option(None, "--model-id", help="default: the latest trained model"),
+        device: str = typer.Option("cpu", "--device"),
+        horizons: str = typer.Option(None, "--horizons", help="comma-separated, e.g. 8,16,32,64"),
+    ) -> None:
+        """Evaluate a policy and the baselines on held-out windows; writes evaluation_metrics and a plot."""
+        hs = [int(h) for h in horizons.split(",")] if horizons else None
+        _evaluate(_data_dir(data_dir), model_id, device, hs)
+
+
+def _evaluate(data_dir: str, model_id: str | None, device: str, horizons: list[int] | None) -> None:
+    from openego_assets import warehouse
+    from training.evaluate import evaluate, format_table
+
+    result = evaluate(data_dir, model_id, horizons=horizons, device=device)
+    warehouse.refresh_catalog(data_dir)
+    typer.echo(format_table(result.rows))
+    typer.echo(f"plot {result.plot_path}")

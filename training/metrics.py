@@ -65,15 +65,25 @@ def dtw_costs(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> tuple[n
     msk = np.take_along_axis(mask, order[:, :, None], axis=1)
     cnt = np.take_along_axis(count, order, axis=1)
     k_len = (count > 0).sum(1)  # valid target steps per window
-    # C[n, i, k] = mean over joints visible at target step k of |pred[n, i, j] - target[n, k, j]|,
-    # in chunks of windows so the (chunk, T, K, J, 3) difference stays a few tens of MB.
+    # C[n, i, k] = mean over joints visible at target step k of |pred[n, i, j] - target[n, k, j]|.
+    # Squared distances come from one batched matmul per (window, joint): |a|^2 + |b|^2 - 2 a.b,
+    # in chunks of windows so the (chunk, J, T, K) block stays a few tens of MB.
+    j = pred.shape[2]
     tgt = np.where(msk[..., None], tgt, 0.0)
+    weight = (msk / np.maximum(cnt, 1)[..., None]).transpose(0, 2, 1)  # (N, J, K): 1/count if visible
     cost = np.empty((n, t, t))
-    chunk = max(1, _CHUNK_ELEMENTS // max(1, t * t * pred.shape[2] * 3))
+    chunk = max(1, _CHUNK_ELEMENTS // max(1, t * t * j))
     for a in range(0, n, chunk):
         b = min(n, a + chunk)
-        dist = np.linalg.norm(pred[a:b, :, None] - tgt[a:b, None], axis=-1) * msk[a:b, None]
-        cost[a:b] = dist.sum(-1) / np.maximum(cnt[a:b], 1)[:, None, :]
+        p = np.ascontiguousarray(pred[a:b].transpose(0, 2, 1, 3))  # (n, J, T, 3)
+        q = np.ascontiguousarray(tgt[a:b].transpose(0, 2, 3, 1))  # (n, J, 3, K)
+        d2 = np.matmul(p, q)
+        d2 *= -2.0
+        d2 += (p**2).sum(-1)[..., None]
+        d2 += (q**2).sum(-2)[..., None, :]
+        np.maximum(d2, 0.0, out=d2)
+        np.sqrt(d2, out=d2)
+        cost[a:b] = np.einsum("njik,njk->nik", d2, weight[a:b])
     # Anti-diagonal dynamic programme, vectorized over windows and along each diagonal.
     acc = np.full((n, t + 1, t + 1), np.inf)
     acc[:, 0, 0] = 0.0
@@ -90,6 +100,20 @@ def dtw(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> float:
     """Mean over windows of the minimal-cost monotone alignment of prediction and visible target steps."""
     costs, keep = dtw_costs(pred, target, mask)
     return float(costs[keep].mean()) if keep.any() else math.nan
+
+
+def per_window(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-window AED, FED and DTW (N,), NaN where a window does not count for that metric.
+
+    The mean over the non-NaN entries of each equals aed / fed / dtw, so groups (e.g. sources)
+    can be aggregated without recomputing the costs.
+    """
+    c, valid = step_costs(pred, target, mask)
+    n_valid = valid.sum(1)
+    aed_w = np.where(n_valid > 0, np.where(valid, c, 0.0).sum(1) / np.maximum(n_valid, 1), np.nan)
+    fed_w = np.where(valid[:, -1], c[:, -1], np.nan)
+    dtw_w, _ = dtw_costs(pred, target, mask)
+    return {"aed": aed_w, "fed": fed_w, "dtw": dtw_w}
 
 
 def all_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> dict[str, float]:

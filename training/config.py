@@ -1,0 +1,75 @@
+"""The one typed configuration of a policy training run; every run stores it beside its weights."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+EVAL_HORIZONS: tuple[int, ...] = (8, 16, 32, 64)  # frames at 15 fps, as in the paper
+
+
+class TrainConfig(BaseModel):
+    """Data, model, optimisation and evaluation settings of one run."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    data_dir: str = "data/demo"
+    sources: list[str] | None = Field(default=None, description="train on these sources only")
+    # Data
+    fps: float = Field(default=15.0, gt=0, description="resampling rate (by time)")
+    max_gap_s: float = Field(
+        default=0.1, gt=0, description="interpolate only between source frames at most this far apart"
+    )
+    horizon: int = Field(default=64, ge=1, description="predicted future steps q_{t+1..t+T}")
+    state_history: int = Field(
+        default=3, ge=1, description="states q_{t-h+1..t} fed to the policy (1 = the paper's q_t only)"
+    )
+    image_size: int = Field(default=64, ge=8, description="square RGB input, pixels")
+    holdout_by: Literal["recording", "subject", "environment"] = "recording"
+    heldout_fraction: float = Field(default=0.2, gt=0, lt=1, description="for subject/environment holdout")
+    text_encoder: Literal["minilm", "hash"] = "minilm"
+    text_dim: int = Field(default=384, ge=8, description="hash encoder width (MiniLM is 384)")
+    # Model
+    patch_size: int = Field(default=16, ge=2)
+    state_tokens: Literal["joint", "hand"] = Field(
+        default="hand", description="one state token per hand (fast) or per joint"
+    )
+    d_model: int = Field(default=128, ge=16)
+    num_layers: int = Field(default=2, ge=1)
+    num_heads: int = Field(default=4, ge=1)
+    dropout: float = Field(default=0.0, ge=0, lt=1)
+    use_image: bool = True
+    use_language: bool = True
+    # Optimisation
+    steps: int = Field(default=400, ge=1)
+    batch_size: int = Field(default=64, ge=1)
+    lr: float = Field(default=1e-3, gt=0)
+    weight_decay: float = Field(default=0.01, ge=0)
+    warmup_steps: int = Field(default=20, ge=0)
+    grad_clip: float = Field(default=1.0, gt=0)
+    seed: int = 0
+    device: str = Field(default="cpu", description="cpu, cuda, cuda:N or auto")
+    amp: bool = Field(default=True, description="bfloat16 autocast on CUDA (ignored on the CPU)")
+    num_threads: int | None = Field(default=None, description="torch CPU threads (None: torch default)")
+    log_every: int = Field(default=25, ge=1)
+    # Evaluation
+    eval_horizons: list[int] = Field(default_factory=lambda: list(EVAL_HORIZONS))
+    eval_stride: int = Field(default=4, ge=1, description="frames between held-out window starts")
+    eval_batch_size: int = Field(default=256, ge=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrainConfig:
+        if self.image_size % self.patch_size:
+            raise ValueError(
+                f"image_size {self.image_size} is not a multiple of patch_size {self.patch_size}"
+            )
+        if self.d_model % self.num_heads:
+            raise ValueError(f"d_model {self.d_model} is not a multiple of num_heads {self.num_heads}")
+        if max(self.eval_horizons) > self.horizon:
+            raise ValueError(
+                f"eval_horizons {self.eval_horizons} exceed the predicted horizon {self.horizon}"
+            )
+        if self.text_encoder == "minilm" and self.text_dim != 384:
+            raise ValueError("the MiniLM encoder has text_dim 384")
+        return self

@@ -1,0 +1,248 @@
+"""Train the policy: data -> model -> AdamW + cosine schedule -> an atomic artifact in models/<model_id>/.
+
+The artifact holds weights.pt, config.json (the TrainConfig), data_snapshot.json (row counts,
+split hash, the recordings on each side), code_version.json (git sha when available),
+train_log.json (loss per step) and prompts.json. On CUDA it autocasts to bfloat16; under
+`torchrun` (WORLD_SIZE > 1) it wraps the model in DistributedDataParallel and only rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import subprocess
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.config import TrainConfig
+from training.data import FrameStore, SplitAssignment, assign_split, dumps, gather, load_store, snapshot
+from training.model import ViLTPolicy, masked_mse
+from training.text import make_encoder
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+LATEST = "LATEST"
+
+
+@dataclass
+class TrainResult:
+    model_id: str
+    model_dir: Path
+    losses: list[float]
+    seconds: float
+    snapshot: dict
+
+
+def models_dir(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "models"
+
+
+def code_version() -> dict:
+    """Git commit of this checkout (and whether it has local changes), or null outside git."""
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "training"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        return {"git_sha": sha, "training_code_modified": bool(dirty)}
+    except (OSError, subprocess.SubprocessError):
+        return {"git_sha": None, "training_code_modified": None}
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(f"device {name!r} requested but CUDA is not available")
+    return dev
+
+
+def lr_factor(step: int, warmup: int, total: int) -> float:
+    """Linear warmup, then cosine decay to 0 at `total`."""
+    if step < warmup:
+        return (step + 1) / max(1, warmup)
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def prepare_data(cfg: TrainConfig) -> tuple[FrameStore, SplitAssignment, np.ndarray]:
+    """Load and resample the warehouse, split it, set the input fill from the training side only."""
+    store = load_store(
+        cfg.data_dir,
+        fps=cfg.fps,
+        max_gap_s=cfg.max_gap_s,
+        image_size=cfg.image_size,
+        sources=cfg.sources,
+        use_video=cfg.use_image,
+    )
+    split = assign_split(store, cfg.data_dir, cfg.holdout_by, cfg.heldout_fraction, cfg.seed)
+    if len(split.train) == 0:
+        raise ValueError(f"{cfg.data_dir}: no training recordings after the {cfg.holdout_by} split")
+    fill = store.fill_value(split.train)
+    store.set_fill(fill)
+    return store, split, fill
+
+
+def encode_prompts(cfg: TrainConfig, prompts: list[str]) -> np.ndarray:
+    enc = make_encoder(cfg.text_encoder, cfg.text_dim, Path(cfg.data_dir) / "cache" / "text", cfg.device)
+    return enc.encode(prompts)
+
+
+def _distributed() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _make_model_id(cfg: TrainConfig, split_hash: str) -> str:
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+    digest = hashlib.sha256(f"{cfg.model_dump_json()}|{split_hash}|{uuid.uuid4()}".encode()).hexdigest()[:8]
+    return f"vilt-{stamp}-{digest}"
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainResult:
+    """Train one policy per `cfg` and write its artifact; returns where it went and the loss curve."""
+    log = log or (lambda _msg: None)
+    start = time.perf_counter()
+    world, rank, local_rank = _distributed()
+    if world > 1:
+        import torch.distributed as dist
+
+        backend = "nccl" if cfg.device.startswith("cuda") else "gloo"
+        dist.init_process_group(backend)
+        device = torch.device(f"cuda:{local_rank}") if backend == "nccl" else torch.device("cpu")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+    else:
+        device = resolve_device(cfg.device)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + 1000 * rank)
+
+    store, split, fill = prepare_data(cfg)
+    text_table = torch.from_numpy(encode_prompts(cfg, store.prompts)).to(device)
+    starts = store.window_starts(split.train, min_future=1)
+    train_vis = store.visible[np.isin(store.frame_rec, split.train)]
+    train_j = store.joints[np.isin(store.frame_rec, split.train)][train_vis]
+    state_std = float(train_j.std()) if len(train_j) else 0.1
+    log(
+        f"{len(split.train)} train / {len(split.heldout)} held-out recordings, {len(starts)} train windows, "
+        f"{len(store.prompts)} prompts, device {device}"
+    )
+
+    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(fill), state_std).to(device)
+    net: torch.nn.Module = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps))
+    use_amp = cfg.amp and device.type == "cuda"
+    losses: list[float] = []
+    model.train()
+    for step in range(cfg.steps):
+        batch = gather(store, rng.choice(starts, cfg.batch_size), cfg.horizon, cfg.state_history)
+        b = batch.to_torch(device, non_blocking=device.type == "cuda")
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=use_amp):
+            pred = net(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
+        loss = masked_mse(pred.float(), b["target"], b["target_mask"])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        if step % cfg.log_every == 0 or step == cfg.steps - 1:
+            log(f"step {step:5d}  loss {losses[-1]:.6f}  lr {sched.get_last_lr()[0]:.2e}")
+
+    snap = snapshot(store, split)
+    model_id = _make_model_id(cfg, split.hash)
+    out = models_dir(cfg.data_dir) / model_id
+    if rank == 0:
+        save_artifact(out, model, cfg, snap, store.prompts, losses, time.perf_counter() - start)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+    log(f"wrote {out}")
+    return TrainResult(model_id, out, losses, time.perf_counter() - start, snap)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def save_artifact(
+    out: Path,
+    model: ViLTPolicy,
+    cfg: TrainConfig,
+    snap: dict,
+    prompts: list[str],
+    losses: list[float],
+    seconds: float,
+) -> None:
+    """Write everything into a temp folder, rename it to models/<model_id>, then point LATEST at it."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".tmp-{out.name}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp / "weights.pt")
+        (tmp / "config.json").write_text(cfg.model_dump_json(indent=2))
+        (tmp / "data_snapshot.json").write_text(dumps(snap))
+        (tmp / "code_version.json").write_text(dumps(code_version()))
+        (tmp / "prompts.json").write_text(json.dumps(prompts, indent=0))
+        (tmp / "train_log.json").write_text(
+            dumps({"losses": losses, "seconds": seconds, "finished_at": datetime.now(UTC).isoformat()})
+        )
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _write_text(out.parent / LATEST, out.name + "\n")
+
+
+def latest_model_id(data_dir: str | Path) -> str:
+    path = models_dir(data_dir) / LATEST
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no trained model yet; run `openego train` first")
+    return path.read_text().strip()
+
+
+def load_policy(data_dir: str | Path, model_id: str | None = None, device: str = "cpu"):
+    """(model in eval mode, its TrainConfig, its data snapshot) of a stored artifact."""
+    model_id = model_id or latest_model_id(data_dir)
+    d = models_dir(data_dir) / model_id
+    if not (d / "weights.pt").exists():
+        raise FileNotFoundError(f"{d}: no such model artifact (weights.pt missing)")
+    cfg = TrainConfig.model_validate_json((d / "config.json").read_text())
+    state = torch.load(d / "weights.pt", map_location="cpu", weights_only=True)
+    text_dim = state["text_proj.0.weight"].shape[1]
+    model = ViLTPolicy(cfg, text_dim, state["state_mean"].reshape(-1, 3), float(state["state_std"]))
+    model.load_state_dict(state)
+    model.to(resolve_device(device)).eval()
+    return model, cfg, json.loads((d / "data_snapshot.json").read_text())
