@@ -514,3 +514,15 @@ def test_clip_bad_input(samples, tmp_path):
     _rewrite_clip(src, bad_cam, nan_camera)
     with pytest.raises(ReaderError, match="000002: T_world_from_camera of 214-1 is not finite"):
         read(bad_cam)
+
+
+def test_zero_quaternions_are_refused(samples, tmp_path):
+    seq = _copy(samples, tmp_path)
+    path = seq / "headset_trajectory.csv"
+    lines = path.read_text().splitlines()
+    cols = lines[3].split(",")
+    lines[3] = ",".join(cols[:5] + ["0.0"] * 4)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ReaderError) as e:
+        _read_one(seq)
+    assert e.value.file == str(path) and "line 4" in e.value.reason and "zero quaternion" in e.value.reason

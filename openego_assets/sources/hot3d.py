@@ -121,6 +121,9 @@ def read_headset_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not np.isfinite(vals).all():
         n = int(np.argwhere(~np.isfinite(vals).all(axis=1))[0, 0]) + 2
         raise ReaderError(path, f"line {n}: headset pose is not finite")
+    zero = np.linalg.norm(vals[:, 3:7], axis=1) < 1e-6
+    if zero.any():
+        raise ReaderError(path, f"line {int(np.argmax(zero)) + 2}: headset pose has a zero quaternion")
     order = np.argsort(ts, kind="stable")
     ts, vals = ts[order], vals[order]
     return ts, rigid(quat_wxyz_to_matrix(vals[:, 3:7]), vals[:, :3])
@@ -180,9 +183,12 @@ def read_umetrack_trajectory(path: Path) -> dict[str, Any]:
         a = np.array(rec["a"], np.float64).reshape(-1, 22)
         present = np.array(rec["present"], bool)
         bad = present & ~np.isfinite(np.concatenate([q, t, a], axis=1)).all(axis=1)
+        bad |= present & (np.linalg.norm(q, axis=1) < 1e-6)  # a zero quaternion is no rotation
         if bad.any():
             n = line_no[int(np.argmax(bad))]
-            raise ReaderError(path, f"line {n}: {hand} hand is present but its pose is not finite")
+            raise ReaderError(
+                path, f"line {n}: {hand} hand is present but its pose is not finite (or a zero quaternion)"
+            )
         out[hand] = {
             "present": present[order],
             "wrist": rigid(quat_wxyz_to_matrix(q[order]), t[order]),
@@ -253,13 +259,6 @@ def read_camera(folder: Path, headset: str, stream: str) -> tuple[np.ndarray, di
     )
 
 
-def _quat_pose(p: dict[str, Any]) -> np.ndarray:
-    """{quaternion_wxyz, translation_xyz} -> (4, 4)."""
-    return rigid(
-        quat_wxyz_to_matrix(np.array(p["quaternion_wxyz"], float)), np.array(p["translation_xyz"], float)
-    )
-
-
 def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
     """One HOT3D-Clips tar: per-frame camera poses of `stream_id`, its fisheye model, UmeTrack hands."""
     import tarfile
@@ -301,11 +300,11 @@ def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
     device = str(info0.get("device", "Aria"))
     stream = stream_id or DEFAULT_STREAM.get(device, "214-1")
     ts = np.zeros(n, np.int64)
-    t_wc = np.zeros((n, 4, 4))
+    cam_qt = np.zeros((n, 7))  # quaternion w, x, y, z + translation; matrices built once at the end
     cam_model = None
+    hand_qt = {h: np.tile([1.0, 0, 0, 0, 0, 0, 0], (n, 1)) for h in HAND_KEYS}
     hands: dict[str, dict[str, np.ndarray]] = {
-        h: {"present": np.zeros(n, bool), "wrist": np.tile(np.eye(4), (n, 1, 1)), "angles": np.zeros((n, 22))}
-        for h in HAND_KEYS
+        h: {"present": np.zeros(n, bool), "angles": np.zeros((n, 22))} for h in HAND_KEYS
     }
     any_hands = False
     for k in range(n):
@@ -314,10 +313,12 @@ def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
         try:
             ts[k] = int(info["image_timestamps_ns"][stream])
             cam = cams[stream]
-            t_wc[k] = _quat_pose(cam["T_world_from_camera"])
+            p = cam["T_world_from_camera"]
+            cam_qt[k, :4] = p["quaternion_wxyz"]
+            cam_qt[k, 4:] = p["translation_xyz"]
         except (KeyError, TypeError, ValueError) as e:
             raise ReaderError(path, f"frame {k:06d}: no pose/timestamp of stream {stream} ({e!r})") from None
-        if not np.isfinite(t_wc[k]).all():
+        if not np.isfinite(cam_qt[k]).all():
             raise ReaderError(path, f"frame {k:06d}: T_world_from_camera of {stream} is not finite")
         if cam_model is None:
             c = cam.get("calibration", {})
@@ -337,20 +338,21 @@ def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
                 continue  # a missing side, or null
             try:
                 u = h["umetrack_pose"]
-                wrist = _quat_pose(u["T_world_from_wrist"])
+                w = u["T_world_from_wrist"]
+                hand_qt[hand][k, :4] = w["quaternion_wxyz"]
+                hand_qt[hand][k, 4:] = w["translation_xyz"]
                 angles = np.array((list(u["joint_angles"]) + [0.0] * 22)[:22], float)
             except (KeyError, TypeError, ValueError) as e:
                 raise ReaderError(
                     path, f"{k:06d}.hands.json: {hand} umetrack_pose is malformed ({e!r})"
                 ) from None
             if len(u["joint_angles"]) < umetrack.NUM_JOINTS or not (
-                np.isfinite(wrist).all() and np.isfinite(angles).all()
+                np.isfinite(hand_qt[hand][k]).all() and np.isfinite(angles).all()
             ):
                 raise ReaderError(
                     path, f"{k:06d}.hands.json: {hand} hand is present but its pose is not finite/complete"
                 )
             hands[hand]["present"][k] = True
-            hands[hand]["wrist"][k] = wrist
             hands[hand]["angles"][k] = angles
     profile = None
     if shapes is not None:
@@ -364,6 +366,18 @@ def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
         )
     if np.any(np.diff(ts) <= 0):
         raise ReaderError(path, f"image timestamps of {stream} are not increasing")
+    if (np.linalg.norm(cam_qt[:, :4], axis=1) < 1e-6).any():
+        k = int(np.argmax(np.linalg.norm(cam_qt[:, :4], axis=1) < 1e-6))
+        raise ReaderError(path, f"frame {k:06d}: T_world_from_camera of {stream} has a zero quaternion")
+    for hand in HAND_KEYS:
+        zero = hands[hand]["present"] & (np.linalg.norm(hand_qt[hand][:, :4], axis=1) < 1e-6)
+        if zero.any():
+            raise ReaderError(
+                path, f"{int(np.argmax(zero)):06d}.hands.json: {hand} wrist has a zero quaternion"
+            )
+    t_wc = rigid(quat_wxyz_to_matrix(cam_qt[:, :4]), cam_qt[:, 4:])
+    for hand in HAND_KEYS:
+        hands[hand]["wrist"] = rigid(quat_wxyz_to_matrix(hand_qt[hand][:, :4]), hand_qt[hand][:, 4:])
     return {
         "ts": ts, "t_wc": t_wc, "cam_model": cam_model, "device": device, "stream": stream,
         "hands": hands, "profile": profile, "annotated": any_hands,
