@@ -153,6 +153,28 @@ def test_fisheye_matches_formula_and_handles_axis_and_behind():
     )
 
 
+# camera-rgb of the real sample (first online_calibration line) projected with projectaria_tools 2.3.0
+# CameraCalibration(FISHEYE624).project_no_checks, in a separate environment (not a dependency).
+PROJECTARIA_REFERENCE = [
+    ((0.109569, -0.184171, 0.224584), (977.9915029353783, 247.65950584533772)),
+    ((-0.386778, 0.250616, 0.747653), (399.0388126516437, 903.1468274694607)),
+    ((0.085309, 0.183597, 0.526175), (804.9192488302917, 916.1449829033875)),
+    ((0.348058, 0.252683, 0.201643), (1343.643602675329, 1165.6565467234147)),
+    ((0.0, 0.0, 1.0), (706.2735595703125, 704.17626953125)),
+    ((0.001, 0.0, 1.0), (706.8829193522347, 704.1762687675925)),
+    ((-0.25, -0.3, 0.15), (118.63441216697322, -2.4016668329455797)),
+]
+
+
+def test_fisheye_matches_projectaria_tools_on_real_calibration():
+    line = json.loads((REAL_SEQ / "mps/slam/online_calibration.jsonl").read_text().splitlines()[0])
+    cam = next(c for c in line["CameraCalibrations"] if c["Label"] == "camera-rgb")
+    model = fisheye.camera_model_dict(cam["Projection"]["Params"], 1408, 1408, "camera-rgb")
+    pts = np.array([p for p, _ in PROJECTARIA_REFERENCE])
+    expected = np.array([uv for _, uv in PROJECTARIA_REFERENCE])
+    assert np.abs(fisheye.project_points(pts, model) - expected).max() < 1e-6
+
+
 def _fk_reference(model: dict, angles: np.ndarray, wrist: np.ndarray, right: bool) -> np.ndarray:
     """Per-joint loop version of HOT3D's skin_landmarks, written independently of transforms.umetrack."""
     axes = np.array(model["joint_rotation_axes"], float)
