@@ -115,7 +115,9 @@ def test_sample_has_both_hands_occlusions_varied_actors_and_real_video(release_s
     _, truth = release_sample
     actors = {p.actor for t in truth.values() for p in t.primitives}
     assert {"left_hand", "right_hand", "both_hands"} <= actors
-    assert all(2 <= len(t.primitives) <= 8 for t in truth.values())
+    release_demos = [t for t in truth.values() if t.recording.source != "egodex"]  # EgoDex stays native
+    assert len(release_demos) == 10
+    assert all(2 <= len(t.primitives) <= 8 for t in release_demos)
     assert any(t.frames.left_visible.any() and t.frames.right_visible.any() for t in truth.values())
     assert any((~t.frames.right_visible[t.frames.right_visible.any(1)]).any() for t in truth.values())
     video = next(t.recording.video_uri for t in truth.values() if t.recording.video_uri)

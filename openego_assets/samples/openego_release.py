@@ -143,6 +143,7 @@ def write_samples(
     height: int = 240,
     video: bool = True,
     benchmarks: list[str] | None = None,
+    native_egodex: bool = True,
 ) -> list[RecordingData]:
     """Write `num_recordings` demos per benchmark (default 4) and return their ground truth."""
     out_dir = Path(out_dir)
@@ -151,6 +152,18 @@ def write_samples(
     rng = np.random.default_rng(seed)
     for bench, source in RELEASE_BENCHMARKS.items():
         if benchmarks is not None and bench not in benchmarks and source not in benchmarks:
+            continue
+        if source == "egodex" and native_egodex:
+            # As in the real release: EgoDex in its native layout plus the release's annotations.
+            from openego_assets.samples import get_writer
+
+            truths += get_writer("egodex")(
+                out_dir / bench,
+                seed=int(rng.integers(0, 2**31 - 1)),
+                num_recordings=per_bench,
+                duration_s=duration_s,
+                render_video=video,
+            )
             continue
         for i in range(per_bench):
             s = int(rng.integers(0, 2**31 - 1))

@@ -117,8 +117,10 @@ class OpenEgoReleaseReader:
 
     name: ClassVar[str] = "openego_release"
 
-    def __init__(self, check_skeleton: bool = True):
+    def __init__(self, check_skeleton: bool = True, egodex_options: dict[str, Any] | None = None):
         self.check_skeleton = check_skeleton
+        self.egodex_options = egodex_options or {}
+        self._delegated: dict[str, Any] = {}  # recording id -> the native reader that found it
 
     def discover(self, root: Path) -> Iterator[RecordingRef]:
         root = Path(root)
@@ -129,11 +131,25 @@ class OpenEgoReleaseReader:
             if source is None:
                 continue
             # Demos are found by their annotation and joint files, not by the video.
-            for demo in sorted(bench.glob("demo_*")):
-                if (demo / "annotation.json").exists() or (demo / "joints.hdf5").exists():
-                    yield RecordingRef(source=source, native_id=demo.name, path=demo)
+            demos = [
+                d
+                for d in sorted(bench.glob("demo_*"))
+                if (d / "annotation.json").exists() or (d / "joints.hdf5").exists()
+            ]
+            for demo in demos:
+                yield RecordingRef(source=source, native_id=demo.name, path=demo)
+            if source == "egodex" and not demos:
+                # The release keeps EgoDex native (+ annotations/part<k>/<task>/<n>.json): its reader's job.
+                from openego_assets.sources import get_reader
+
+                egodex = get_reader("egodex", **self.egodex_options)
+                for ref in egodex.discover(bench):
+                    self._delegated[ref.recording_id] = egodex
+                    yield ref
 
     def read(self, ref: RecordingRef) -> RecordingData:
+        if ref.recording_id in self._delegated:
+            return self._delegated[ref.recording_id].read(ref)
         demo = ref.path
         rid = ref.recording_id
         ann_path, joints_path = demo / "annotation.json", demo / "joints.hdf5"
