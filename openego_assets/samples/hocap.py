@@ -25,7 +25,7 @@ import yaml
 
 from openego_assets import mano
 from openego_assets.recording import HandFrames, RecordingData
-from openego_assets.samples.motion import WORLD_FROM_START, default_intrinsics, generate_recording
+from openego_assets.samples.motion import WORLD_FROM_START, generate_recording
 from openego_assets.transforms.geometry import (
     apply_rigid,
     invert_rigid,
@@ -63,6 +63,8 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return rigid(np.stack([x, y, z], axis=1), eye)
 
 
+# HoloLens PV intrinsics of subject_1/20231025_165502 as the OpenEgo release's HO-Cap demo stores them.
+PV_K = np.array([[1000.0, 0.0, 629.4180908203125], [0.0, 1000.0, 339.3141174316406], [0.0, 0.0, 1.0]])
 RS_K = np.array([[605.0, 0.0, 319.5], [0.0, 604.0, 239.5], [0.0, 0.0, 1.0]])
 # RealSense poses in the generator's start frame (PV at t=0): around the table, looking at it.
 RS_START_POSES = [
@@ -215,7 +217,7 @@ def write_sequence(root: Path, spec: tuple, seed: int, duration_s: float, world_
         left_visible=vis["left"],
         right_visible=vis["right"],
     )
-    K = truth.extras["K"]
+    K = PV_K
     rec = truth.recording.model_copy(
         update={
             "task": f"task_{task_id}",
@@ -227,7 +229,9 @@ def write_sequence(root: Path, spec: tuple, seed: int, duration_s: float, world_
         }
     )
     extras = dict(truth.extras)
-    extras.update({"generated_primitives": truth.primitives, "mano_sides": sides, "pv_pose_valid": pv_ok})
+    extras.update(
+        {"generated_primitives": truth.primitives, "mano_sides": sides, "pv_pose_valid": pv_ok, "K": PV_K}
+    )
     return RecordingData(rec, frames, [], extras), betas
 
 
@@ -247,7 +251,7 @@ def write_samples(
         for k, s in enumerate(specs)
     ]
     pca = _synthetic_pca()
-    K = default_intrinsics(PV_WIDTH, PV_HEIGHT)  # what generate_recording uses for the PV camera
+    K = PV_K
     world_rs = {s: WORLD_FROM_START @ p for s, p in zip(RS_SERIALS, RS_START_POSES, strict=True)}
     truths, betas = [], {}
     for k, spec in enumerate(specs):
