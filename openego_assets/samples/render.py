@@ -8,6 +8,7 @@ same ray cast gives an exact depth map of the hand surface, registered to the im
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import cv2
@@ -70,98 +71,127 @@ _ARM_RADIUS = 0.028
 _LIGHT = np.array([0.25, -0.55, -0.8]) / np.linalg.norm([0.25, -0.55, -0.8])  # toward the light
 
 
-def hand_capsules(joints: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """(a, b, radius) capsules of one hand (21, 3) in the camera frame."""
+NAIL = (188, 196, 238)
+
+
+def hand_capsules(
+    joints: np.ndarray, side: str = "right"
+) -> list[tuple[np.ndarray, np.ndarray, float, bool]]:
+    """(a, b, radius, is_nail) capsules of one hand (21, 3) in the camera frame.
+
+    Nails sit on the back of the fingertips: without them a drawn hand has no back or palm side
+    and the landmarker often fits it as the other hand, palm up.
+    """
     wrist = joints[0]
     elbow = wrist - 2.6 * (joints[9] - wrist)
-    caps = [(elbow, wrist, _ARM_RADIUS)]
-    caps += [(wrist, joints[i], _PALM_RADIUS) for i in (5, 9, 13, 17)]
-    caps += [(wrist, joints[1], _FINGER_RADIUS[0])]
-    caps += [(joints[a], joints[b], _PALM_RADIUS * 0.9) for a, b in ((5, 9), (9, 13), (13, 17))]
-    caps += [(0.5 * (wrist + joints[5]), 0.5 * (wrist + joints[17]), _PALM_RADIUS)]
+    if elbow[2] < 0.15 and wrist[2] > 0.15:  # the arm leaves the image toward the camera: cut it there
+        elbow = wrist + (elbow - wrist) * (wrist[2] - 0.15) / (wrist[2] - elbow[2])
+    caps = [(elbow, wrist, _ARM_RADIUS, False)]
+    caps += [(wrist, joints[i], _PALM_RADIUS, False) for i in (5, 9, 13, 17)]
+    caps += [(wrist, joints[1], _FINGER_RADIUS[0], False)]
+    caps += [(joints[a], joints[b], _PALM_RADIUS * 0.9, False) for a, b in ((5, 9), (9, 13), (13, 17))]
+    caps += [(0.5 * (wrist + joints[5]), 0.5 * (wrist + joints[17]), _PALM_RADIUS, False)]
+    across = joints[17] - joints[5]  # index knuckle -> little knuckle
+    dorsal = np.cross(joints[9] - wrist, across) * (-1.0 if side == "right" else 1.0)
+    dorsal /= max(np.linalg.norm(dorsal), 1e-9)
     for chain in FINGER_CHAINS.values():
         pts = [joints[c] for c in chain]
         for k, (a, b) in enumerate(zip(pts[:-1], pts[1:], strict=True)):
-            caps.append((a, b, _FINGER_RADIUS[k + (chain[0] != 1)]))
+            caps.append((a, b, _FINGER_RADIUS[k + (chain[0] != 1)], False))
+        dip, tip = pts[-2], pts[-1]
+        r = _FINGER_RADIUS[-1] * 0.55
+        caps.append((dip + 0.45 * (tip - dip) + dorsal * r, tip - 0.1 * (tip - dip) + dorsal * r, r, True))
     return caps
 
 
-def _ray_capsules(rays: np.ndarray, caps: list[tuple[np.ndarray, np.ndarray, float]]):
-    """Nearest hit distance t (P,) (inf if none) and unit normal (P, 3) of rays from the origin."""
-    t_best = np.full(len(rays), np.inf)
-    n_best = np.zeros_like(rays)
-    for a, b, r in caps:
-        ba = b - a
-        oa = -a
-        baba = ba @ ba
-        bard = rays @ ba
-        baoa = oa @ ba
-        rdoa = rays @ oa
-        oaoa = oa @ oa
-        qa = baba - bard * bard
-        qb = baba * rdoa - baoa * bard
-        qc = baba * oaoa - baoa * baoa - r * r * baba
-        h = qb * qb - qa * qc
-        t = np.full(len(rays), np.inf)
-        ok = (h >= 0) & (qa > 1e-12)
-        tb = np.where(ok, (-qb - np.sqrt(np.maximum(h, 0))) / np.where(qa > 1e-12, qa, 1.0), np.inf)
-        y = baoa + tb * bard
-        body = ok & (y > 0) & (y < baba)
-        t[body] = tb[body]
-        # End caps (spheres at a and b) where the body was missed.
-        for c in (a, b):
-            bc = rays @ c
-            hc = bc * bc - (c @ c - r * r)
-            tc = bc - np.sqrt(np.maximum(hc, 0))
-            cap = (hc >= 0) & (tc > 0) & (tc < t)
-            t[cap] = tc[cap]
-        t[t <= 1e-3] = np.inf
-        hit = t < t_best
-        if hit.any():
-            p = rays[hit] * t[hit, None]
-            s = np.clip(((p - a) @ ba) / max(baba, 1e-12), 0.0, 1.0)
-            n = p - (a + s[:, None] * ba)
-            n_best[hit] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-            t_best[hit] = t[hit]
-    return t_best, n_best
+def _capsule_hits(rays: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hit distance t (P,) (inf if none) and unit normal (P, 3) of unit rays from the origin."""
+    ba = b - a
+    oa = -a
+    baba = ba @ ba
+    bard = rays @ ba
+    baoa = oa @ ba
+    rdoa = rays @ oa
+    oaoa = oa @ oa
+    qa = baba - bard * bard
+    qb = baba * rdoa - baoa * bard
+    qc = baba * oaoa - baoa * baoa - r * r * baba
+    h = qb * qb - qa * qc
+    ok = (h >= 0) & (qa > 1e-12)
+    tb = np.where(ok, (-qb - np.sqrt(np.maximum(h, 0))) / np.where(qa > 1e-12, qa, 1.0), np.inf)
+    y = baoa + tb * bard
+    t = np.where(ok & (y > 0) & (y < baba), tb, np.inf)
+    for c in (a, b):  # end caps (spheres) where the body was missed
+        bc = rays @ c
+        hc = bc * bc - (c @ c - r * r)
+        tc = bc - np.sqrt(np.maximum(hc, 0))
+        t = np.where((hc >= 0) & (tc > 0) & (tc < t), tc, t)
+    t[t <= 1e-3] = np.inf
+    p = rays * np.where(np.isfinite(t), t, 0.0)[:, None]
+    s = np.clip(((p - a) @ ba) / max(baba, 1e-12), 0.0, 1.0)
+    n = p - (a + s[:, None] * ba)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return t, n
+
+
+def _pixel_box(a: np.ndarray, b: np.ndarray, r: float, K: np.ndarray, width: int, height: int):
+    """Image box (u0, v0, u1, v1) that holds a capsule's silhouette, or None if off-image."""
+    pts = np.stack([a, b])
+    if (pts[:, 2] <= r + 0.01).any():
+        return 0, 0, width, height  # reaches near the camera: no tight box
+    uv = pts[:, :2] / pts[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    pad = K[0, 0] * r / (pts[:, 2].min() - r) + 2
+    u0, v0 = np.floor(uv.min(0) - pad).astype(int)
+    u1, v1 = np.ceil(uv.max(0) + pad).astype(int)
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width), min(v1, height)
+    return None if u0 >= u1 or v0 >= v1 else (u0, v0, u1, v1)
+
+
+@functools.lru_cache(maxsize=4)
+def _unit_rays(fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> np.ndarray:
+    vv, uu = np.mgrid[0:height, 0:width]
+    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones((height, width))], -1)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    rays.flags.writeable = False
+    return rays
 
 
 def raycast_hands(
-    K: np.ndarray, width: int, height: int, hands: list[tuple[np.ndarray, tuple[int, int, int]]]
+    K: np.ndarray, width: int, height: int, hands: list[tuple[np.ndarray, tuple[int, int, int], str]]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ray-cast hands: (H, W) z-depth (inf off the hands), (H, W, 3) shaded BGR, (H, W) hit mask."""
-    depth = np.full((height, width), np.inf)
-    color = np.zeros((height, width, 3))
-    for joints, skin in hands:
+    """Ray-cast (joints, skin BGR, side) hands: (H, W) z-depth (inf off them), shaded BGR, hit mask."""
+    rays = _unit_rays(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
+    t_best = np.full((height, width), np.inf)
+    normal = np.zeros((height, width, 3))
+    owner = np.full((height, width), -1)
+    palette: list[tuple[int, int, int]] = []
+    for joints, skin, side in hands:
         if not np.isfinite(joints).all() or (joints[:, 2] <= 0.05).any():
             continue
-        caps = hand_capsules(np.asarray(joints, np.float64))
-        # Only rays through the hand's (generous) image box; the forearm may leave the image.
-        pts = np.concatenate([np.stack([a, b]) for a, b, _ in caps])
-        pts = pts[pts[:, 2] > 0.05]
-        uv = pts[:, :2] / pts[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-        pad = K[0, 0] * _ARM_RADIUS / max(pts[:, 2].min(), 0.05) + 2
-        u0, v0 = np.floor(uv.min(0) - pad).astype(int)
-        u1, v1 = np.ceil(uv.max(0) + pad).astype(int)
-        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width), min(v1, height)
-        if u0 >= u1 or v0 >= v1:
-            continue
-        vv, uu = np.mgrid[v0:v1, u0:u1]
-        rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(uu.shape)], -1).reshape(
-            -1, 3
-        )
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        t, n = _ray_capsules(rays, caps)
-        z = (t * rays[:, 2]).reshape(uu.shape)
+        for a, b, r, is_nail in hand_capsules(np.asarray(joints, np.float64), side):
+            k = len(palette)
+            palette.append(NAIL if is_nail else skin)
+            box = _pixel_box(a, b, r, K, width, height)
+            if box is None:
+                continue
+            u0, v0, u1, v1 = box
+            sub = rays[v0:v1, u0:u1].reshape(-1, 3)
+            t, n = _capsule_hits(sub, a, b, r)
+            t = t.reshape(v1 - v0, u1 - u0)
+            near = t < t_best[v0:v1, u0:u1]
+            t_best[v0:v1, u0:u1][near] = t[near]
+            normal[v0:v1, u0:u1][near] = n.reshape(v1 - v0, u1 - u0, 3)[near]
+            owner[v0:v1, u0:u1][near] = k
+    mask = owner >= 0
+    depth = np.where(mask, t_best * rays[..., 2], np.inf)
+    color = np.zeros((height, width, 3))
+    if mask.any():
+        n = normal[mask]
         lam = np.clip(n @ _LIGHT, 0.0, 1.0)
-        rim = np.clip(-(n * rays).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
-        shade = (0.30 + 0.60 * lam + 0.25 * rim).reshape(uu.shape)
-        sub_d = depth[v0:v1, u0:u1]
-        near = z < sub_d
-        sub_d[near] = z[near]
-        sub_c = color[v0:v1, u0:u1]
-        sub_c[near] = np.clip(np.asarray(skin, float)[None] * shade[near][:, None], 0, 255)
-    mask = np.isfinite(depth)
+        rim = np.clip(-(n * rays[mask]).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
+        shade = 0.30 + 0.60 * lam + 0.25 * rim
+        colors = np.array(palette, float)
+        color[mask] = np.clip(colors[owner[mask]] * shade[:, None], 0, 255)
     return depth, color, mask
 
 
@@ -184,7 +214,9 @@ def render_rgbd(
     for name, pos in (objects or {}).items():
         draw_object(img, name, pos, K)
     hands = [
-        (np.asarray(j, np.float64), SKIN[h]) for h, j in (("left", left), ("right", right)) if j is not None
+        (np.asarray(j, np.float64), SKIN[h], h)
+        for h, j in (("left", left), ("right", right))
+        if j is not None
     ]
     depth, color, mask = raycast_hands(K, width, height, hands)
     img[mask] = color[mask].astype(np.uint8)
@@ -243,3 +275,48 @@ def render_recording_video(truth, path: str | Path) -> Path:
         right = ex["right_joints_full"][i] if truth.frames.right_visible[i].any() else None
         frames.append(render_frame(K, rec.width, rec.height, left, right, objs))
     return write_video(path, frames, rec.fps)
+
+
+def render_rgbd_recording(truth) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, np.ndarray]]:
+    """BGR frames, registered depth maps (m) and, per hand, which frames show it.
+
+    A hand is drawn (whole, every joint) in a frame where the truth has any joint of it visible,
+    as render_recording_video does.
+    """
+    rec, ex = truth.recording, truth.extras
+    K = np.asarray(ex["K"])
+    drawn = {h: truth.frames.visible(h).any(axis=1) for h in ("left", "right")}
+    images, depths = [], []
+    for i in range(rec.num_frames):
+        objs = {nm: tr[i] for nm, tr in ex["objects"].items()}
+        left = ex["left_joints_full"][i] if drawn["left"][i] else None
+        right = ex["right_joints_full"][i] if drawn["right"][i] else None
+        img, depth = render_rgbd(K, rec.width, rec.height, left, right, objs)
+        images.append(img)
+        depths.append(depth)
+    return images, depths, drawn
+
+
+def drawn_truth(truth, drawn: dict[str, np.ndarray]):
+    """HandFrames of what the images show: drawn hands, every joint in front and in the image."""
+    from openego_assets.recording import HandFrames
+
+    rec, ex = truth.recording, truth.extras
+    K = np.asarray(ex["K"])
+    out = {}
+    for h in ("left", "right"):
+        full = np.asarray(ex[f"{h}_joints_full"], np.float64)
+        z = full[..., 2]
+        uv = full[..., :2] / np.where(z > 0, z, np.nan)[..., None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        inside = (z > 0.05) & (uv[..., 0] >= 0) & (uv[..., 0] < rec.width) & (uv[..., 1] >= 0)
+        vis = drawn[h][:, None] & inside & (uv[..., 1] < rec.height)
+        j = full.astype(np.float32).copy()
+        j[~vis] = np.nan
+        out[h] = (j, vis)
+    return HandFrames(
+        t_s=truth.frames.t_s.copy(),
+        left_joints=out["left"][0],
+        right_joints=out["right"][0],
+        left_visible=out["left"][1],
+        right_visible=out["right"][1],
+    )

@@ -1,0 +1,198 @@
+"""Tiny faithful HOI4D sequences from known camera-frame truth (inverse of sources/hoi4d.py).
+
+Hands become MANO parameters of a synthetic MANO model (written to `<out>/mano/`, real keys and
+shapes, never the real model): poseCoeff = global + 45 full axis-angle (flat hand mean), beta
+with beta0 = hand scale - 1, trans = wrist - J0(beta) (not the wrist). Awkward cases real
+archives have: both hand-archive layouts, the two color.json schemas, padded and unpadded
+frame names, gaps (no pickle where the hand is hidden), a left hand in one sequence only, and
+frames whose hand is in the image but has no fit (the reader falls back to detection + depth).
+Frames are rendered so the real HandLandmarker finds the hands; depth is aligned, uint16 mm.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import pickle
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from openego_assets.mano import synthetic_mano_params, write_synthetic_mano_model
+from openego_assets.recording import RecordingData
+from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.render import drawn_truth, render_rgbd_recording, write_video
+from openego_assets.sources.hoi4d import CATEGORIES, HAND_LAYOUTS, NOMINAL_FPS, SOURCE
+from openego_assets.transforms.actors import infer_actor
+from schemas.records import Primitive
+from schemas.sources import Origin
+
+WIDTH, HEIGHT = 640, 360  # declared small stand-in for 1920x1080, with a consistent K
+# (sequence, catalog task for the scene, action schema, hand layout, padded objpose, no-fit frames)
+_SEQUENCES = [
+    ("ZY20210800001/H1/C5/N01/S10/s01/T2", "pour water", "v1", 0, False, (3, 4, 5)),
+    ("ZY20210800002/H2/C2/N03/S20/s02/T1", "make coffee", "v2", 1, True, ()),
+]
+# The one task text the shared docs quote from task_definitions.csv; C2/T1 is left out on purpose
+# (the reader then names the task by category and task id).
+_TASK_TEXT = {(5, 2): "Pour all the water into a mug"}
+# How a generated primitive's verb is named as a HOI4D action event (mixed case, as in real files).
+_EVENTS = {"picks up": "Pickup", "places": "putdown", "pushes": "push", "lift": "Pickup",
+           "grasps": "grasp", "looks": "reachout"}  # fmt: skip
+
+
+def _event_name(label: str) -> str:
+    for key, event in _EVENTS.items():
+        if key in label:
+            return event
+    return "rest"
+
+
+def _write_pickle(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(pickle.dumps(data, protocol=2))
+    tmp.replace(path)
+
+
+def _write_json(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
+def write_samples(
+    out_dir: Path,
+    seed: int = 0,
+    num_recordings: int | None = None,
+    duration_s: float = 3.0,
+    fps: float = NOMINAL_FPS,
+    **_: object,
+) -> list[RecordingData]:
+    out_dir = Path(out_dir)
+    write_synthetic_mano_model(out_dir / "mano")
+    seqs = _SEQUENCES[: num_recordings or len(_SEQUENCES)]
+    _write_task_definitions(out_dir)
+    truths = []
+    for k, (seq, scene_task, schema, layout, padded, no_fit) in enumerate(seqs):
+        truths.append(_write_sequence(out_dir, seq, scene_task, schema, layout, padded, no_fit, seed + k,
+                                      duration_s, fps))  # fmt: skip
+    return truths
+
+
+def _write_task_definitions(out_dir: Path) -> None:
+    path = out_dir / "definitions" / "task" / "task_definitions.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["Category ID", "Category", "T1", "T2", "T3", "T4", "T5", "T6"])
+        for cid in sorted({c for c, _ in _TASK_TEXT}):
+            w.writerow([f"C{cid}", CATEGORIES[cid]] + [_TASK_TEXT.get((cid, t), "") for t in range(1, 7)])
+    tmp.replace(path)
+
+
+def _write_sequence(
+    out_dir: Path,
+    seq: str,
+    scene_task: str,
+    schema: str,
+    layout: int,
+    padded: bool,
+    no_fit: tuple[int, ...],
+    seed: int,
+    duration_s: float,
+    fps: float,
+) -> RecordingData:
+    camera, _, cat, *_rest, task_id = seq.split("/")
+    cid, tid = int(cat[1:]), int(task_id[1:])
+    both_hands = cid in (5,)  # the left hand appears in a few sequences only
+    truth = generate_recording(
+        SOURCE, seq, seed=seed, duration_s=duration_s, fps=fps, width=WIDTH, height=HEIGHT,
+        task=scene_task, absent_hand=None if both_hands else "left", origin=Origin.NATIVE,
+    )  # fmt: skip
+    rec, ex = truth.recording, truth.extras
+    n = rec.num_frames
+    K = np.asarray(ex["K"])
+    images, depths, drawn = render_rgbd_recording(truth)
+    frames = drawn_truth(truth, drawn)
+
+    # RGB-D, aligned (HOI4D_release/<seq>/align_rgb/image.mp4, align_depth/%05d.png in mm).
+    seq_dir = out_dir / "HOI4D_release" / seq
+    write_video(seq_dir / "align_rgb" / "image.mp4", images, fps)
+    for i, d in enumerate(depths):
+        p = seq_dir / "align_depth" / f"{i:05d}.png"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.stem + ".tmp.png")
+        cv2.imwrite(str(tmp), np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16))
+        tmp.replace(p)
+    cam_dir = out_dir / "camera_params" / camera
+    cam_dir.mkdir(parents=True, exist_ok=True)
+    np.save(cam_dir / "intrin.npy", K.astype(np.float64))
+
+    # Hand fits: one pickle per frame and side where the hand is drawn, except the no-fit frames.
+    top, sub = HAND_LAYOUTS[layout]
+    pose_frames = {}
+    for side in ("right", "left"):
+        has = drawn[side].copy()
+        if side == "right":
+            has[list(no_fit)] = False
+        pose_frames[side] = has
+        if not has.any():
+            continue
+        idx = np.flatnonzero(has)
+        full = np.asarray(ex[f"{side}_joints_full"], np.float64)[idx]
+        p = synthetic_mano_params(full, side)
+        pose = np.concatenate([p["global_orient"], p["hand_pose"]], axis=1)
+        kps = full[..., :2] / full[..., 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        for j, i in enumerate(idx):
+            _write_pickle(
+                out_dir / top / sub.format(side=side) / seq / f"{i}.pickle",
+                {"poseCoeff": pose[j].astype(np.float32), "beta": p["betas"].astype(np.float32),
+                 "trans": p["transl"][j].astype(np.float32), "kps2D": kps[j].astype(np.float32)},
+            )  # fmt: skip
+
+    # Annotations: action segments in the sequence's schema, objpose, the camera trajectory log.
+    ann = out_dir / "HOI4D_annotations" / seq
+    obj_label = CATEGORIES[cid].lower()
+    events = [(_event_name(p.label), p.t_start, p.t_end) for p in truth.primitives]
+    if schema == "v1":
+        action = {"info": {"duration": n / fps, "fps": fps},
+                  "events": [{"event": e, "startTime": t0, "endTime": t1} for e, t0, t1 in events]}  # fmt: skip
+    else:
+        action = {"info": {"Duration": n / fps},
+                  "markResult": {"marks": [{"event": e, "hdTimeStart": t0, "hdTimeEnd": t1} for e, t0, t1 in events]}}  # fmt: skip
+    _write_json(ann / "action" / "color.json", action)
+    first_obj = next(iter(ex["objects"].values()))[0]
+    _write_json(
+        ann / "objpose" / ("00000.json" if padded else "0.json"),
+        {"dataList": [{"label": CATEGORIES[cid], "center": dict(zip("xyz", map(float, first_obj), strict=True)),
+                       "rotation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                       "dimensions": {"length": 0.07, "width": 0.07, "height": 0.2}}]},
+    )  # fmt: skip
+    log_lines = []
+    for i, m in enumerate(np.asarray(ex["camera_to_world"])):
+        log_lines.append(f"{i} {i} {n}")
+        log_lines += [" ".join(f"{v:.9f}" for v in row) for row in m]
+    (ann / "3Dseg").mkdir(parents=True, exist_ok=True)
+    (ann / "3Dseg" / "output.log").write_text("\n".join(log_lines) + "\n")
+
+    rid = rec.recording_id
+    primitives = [
+        Primitive(primitive_id=f"{rid}#{k}", recording_id=rid, t_start=t0, t_end=t1,
+                  actor=infer_actor(frames, t0, t1), objects=[obj_label], label=e.lower(),
+                  origin=Origin.NATIVE.value)
+        for k, (e, t0, t1) in enumerate(events)
+    ]  # fmt: skip
+    rec = rec.model_copy(
+        update={
+            "task": _TASK_TEXT.get((cid, tid), f"{CATEGORIES[cid]} T{tid}"),
+            "subject": seq.split("/")[1],
+            "environment": "/".join(seq.split("/")[4:6]),
+            "video_uri": str(seq_dir / "align_rgb" / "image.mp4"),
+            "raw_uri": str(seq_dir),
+        }
+    )
+    return RecordingData(rec, frames, primitives, extras={**ex, "pose_frames": pose_frames})
