@@ -468,6 +468,8 @@ def test_clip_layout_round_trip_and_test_clip(samples):
     assert got.extras["layout"] == "clips" and got.extras["split"] == "train_aria"
     assert round_trip_problems(got, truths[CLIP]) == []
     assert json.loads(got.recording.camera_model)["width"] == 176  # scaled calibration of the tiny images
+    single = list(reader.discover(refs[CLIP].path))  # a clip tar given as the root
+    assert [r.native_id for r in single] == [CLIP]
     test_clip = reader.read(refs["clip-000003"])
     assert not test_clip.extras["hand_annotations"]
     assert not test_clip.frames.left_visible.any() and not test_clip.frames.right_visible.any()

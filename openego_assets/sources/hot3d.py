@@ -419,6 +419,9 @@ class HOT3DReader:
 
     def discover(self, root: Path) -> Iterator[RecordingRef]:
         root = Path(root)
+        if root.is_file() and root.suffix == ".tar":  # a single clip
+            yield RecordingRef(SOURCE, root.stem, root, {"split": root.parent.name})
+            return
         candidates = [root / "metadata.json"] if (root / "metadata.json").is_file() else []
         candidates += sorted(root.glob("*/metadata.json")) + sorted(root.glob("*/*/metadata.json"))
         for meta in candidates:
