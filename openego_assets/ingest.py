@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -109,7 +110,8 @@ def iter_source(
 
 def derived_primitives(data: RecordingData) -> list[Primitive]:
     """A recording with no language of its own gets one primitive: its task over its whole span."""
-    if data.primitives or not data.recording.task:
+    # A bare task id (HO-Cap's task_<n>: the id-to-name map is not published) is no language.
+    if data.primitives or not data.recording.task or re.fullmatch(r"task_\d+", data.recording.task):
         return []
     f = data.frames
     t1 = float(f.t_s[-1]) if len(f) else 0.0
@@ -120,7 +122,7 @@ def derived_primitives(data: RecordingData) -> list[Primitive]:
             t_start=0.0,
             t_end=t1,
             actor=infer_actor(f, 0.0, t1),
-            objects=[],
+            objects=[o for o in data.extras.get("objects", []) if isinstance(o, str)],
             label=data.recording.task,
             origin=Origin.DERIVED.value,
         )

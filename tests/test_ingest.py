@@ -148,3 +148,16 @@ def test_catalog_answers_from_any_working_directory(release_copy, tmp_path, monk
     assert con.execute("select count(*) from recordings").fetchone()[0] == 2
     assert con.execute("select count(*) from evaluation_metrics").fetchone()[0] == 0  # empty but defined
     assert con.execute("select count(*) from license_manifest where source='hot3d'").fetchone()[0] == 1
+
+
+def test_derived_primitive_only_for_recordings_without_language():
+    from openego_assets.samples.motion import generate_recording
+
+    t = generate_recording("hocap", "x", seed=3, duration_s=4.0, occlusions=False)
+    assert ingest.derived_primitives(t) == []  # it has primitives of its own
+    t.primitives = []
+    (p,) = ingest.derived_primitives(t)
+    assert (p.origin, p.label, p.t_start) == ("derived", t.recording.task, 0.0)
+    assert p.actor in ("left_hand", "right_hand", "both_hands")  # inferred from which hands move
+    t.recording = t.recording.model_copy(update={"task": "task_1"})
+    assert ingest.derived_primitives(t) == []  # a bare id is no language
