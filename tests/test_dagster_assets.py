@@ -91,3 +91,16 @@ def test_bone_length_check_fails_on_a_corrupted_partition(release_sample, tmp_pa
     evals = {e.check_name: e for e in result.get_asset_check_evaluations()}
     assert not evals["bone_lengths_stable"].passed
     assert evals["visible_joints_finite"].passed
+
+
+def test_dagster_loads_the_code_location_like_the_ui_does():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    dagster = str(Path(sys.executable).parent / "dagster")
+    p = subprocess.run(
+        [dagster, "definitions", "validate", "-m", "orchestration.definitions"], capture_output=True, text=True, timeout=300
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "Validation successful" in p.stdout + p.stderr
