@@ -1,13 +1,19 @@
-"""Joints of a clip, read from the hand_frames Parquet files touching only the row groups needed.
+"""Joints of a clip, served from a frame cache built from the warehouse's hand_frames.
 
-The files are sorted by (recording_id, frame_index) and carry row-group min/max statistics; at
-startup we keep, per source, each row group's recording_id range (footers only), so a clip reads
-the one or two row groups that hold its recording, and within them its time span.
+The warehouse keeps hand_frames as Parquet with big row groups (16,384 rows, ~10 MB of nested
+lists): decoding one costs ~50-130 ms here, far over a clip's budget. So per source we keep a
+serving copy, <data-dir>/api/frames/<source>-<fingerprint>.arrow: an Arrow IPC file of small
+LZ4-compressed record batches (FRAME_BATCH_ROWS rows), sorted by (recording_id, frame_index),
+memory-mapped, plus each recording's row range. A clip then decodes one or two small batches.
+The copy is rebuilt only for sources whose Parquet files changed; the warehouse is only read.
 """
 
 from __future__ import annotations
 
 import bisect
+import hashlib
+import os
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,80 +27,157 @@ from schemas.tables import HAND_FRAMES
 
 FRAME_COLUMNS = ["frame_index", "t_s", "left_joints", "right_joints", "left_visible", "right_visible"]
 FRAME_SCHEMA = pa.schema([HAND_FRAMES.field(c) for c in FRAME_COLUMNS])
+FRAME_BATCH_ROWS = 1024
+_CACHE_FORMAT = 1
 
 
-@dataclass(frozen=True)
-class _RowGroup:
-    min_rid: str
-    max_rid: str
-    file: Path
-    index: int
+def frames_dir(data_dir: str | Path) -> Path:
+    return Path(data_dir) / "api" / "frames"
+
+
+def source_files(data_dir: str | Path, source: str) -> list[Path]:
+    return sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+
+
+def sources_with_frames(data_dir: str | Path) -> list[str]:
+    base = warehouse.table_dir(data_dir, "hand_frames")
+    return sorted(d.name.split("=", 1)[1] for d in base.glob("source=*") if d.is_dir())
+
+
+def frames_fingerprint(files: list[Path]) -> str:
+    h = hashlib.sha256(f"format={_CACHE_FORMAT}|batch={FRAME_BATCH_ROWS}".encode())
+    for f in files:
+        st = f.stat()
+        h.update(f"{f.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:20]
+
+
+def _is_sorted(files: list[Path]) -> bool:
+    """Whether the partition is in (recording_id, frame_index) order (reads only those two columns)."""
+    parts = [pq.read_table(f, columns=["recording_id", "frame_index"]) for f in files]
+    if not parts:
+        return True
+    t = pa.concat_tables(parts)
+    rid = t["recording_id"].to_numpy(zero_copy_only=False)
+    fi = t["frame_index"].to_numpy()
+    if len(rid) < 2:
+        return True
+    same = rid[1:] == rid[:-1]
+    return bool(np.all((rid[1:] > rid[:-1]) | (same & (fi[1:] > fi[:-1]))))
+
+
+def _batches(files: list[Path]):
+    cols = ["recording_id", *FRAME_COLUMNS]
+    if _is_sorted(files):  # the warehouse's promise: stream it with bounded memory
+        for f in files:
+            yield from pq.ParquetFile(f).iter_batches(batch_size=FRAME_BATCH_ROWS * 8, columns=cols)
+        return
+    table = pa.concat_tables(pq.read_table(f, columns=cols) for f in files)  # not sorted: sort it all
+    order = [("recording_id", "ascending"), ("frame_index", "ascending")]
+    yield from table.sort_by(order).to_batches(FRAME_BATCH_ROWS * 8)
+
+
+def build_frame_cache(data_dir: str | Path, source: str) -> Path:
+    """Write (or reuse) the serving copy of one source's hand_frames; returns its path."""
+    files = source_files(data_dir, source)
+    out_dir = frames_dir(data_dir)
+    final = out_dir / f"{source}-{frames_fingerprint(files)}.arrow"
+    if final.exists():
+        return final
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir / f".tmp-{uuid.uuid4().hex[:8]}-{final.name}"
+    rids: list[str] = []
+    starts: list[int] = []
+    row = 0
+    carry: pa.Table | None = None
+    try:
+        opts = pa.ipc.IpcWriteOptions(compression="lz4")
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, FRAME_SCHEMA, options=opts) as w:
+            for batch in _batches(files):
+                if batch.num_rows == 0:
+                    continue
+                ids = batch.column(0).to_numpy(zero_copy_only=False)
+                for i in [0, *(np.flatnonzero(ids[1:] != ids[:-1]) + 1).tolist()]:
+                    if not rids or rids[-1] != ids[i]:  # a recording starts at this row
+                        rids.append(str(ids[i]))
+                        starts.append(row + i)
+                row += batch.num_rows
+                t = pa.Table.from_batches(
+                    [pa.RecordBatch.from_arrays(batch.columns[1:], schema=FRAME_SCHEMA)]
+                )
+                t = t if carry is None else pa.concat_tables([carry, t])
+                whole = (t.num_rows // FRAME_BATCH_ROWS) * FRAME_BATCH_ROWS
+                # Every batch but the last has exactly FRAME_BATCH_ROWS rows: batch k = rows k*N...
+                for b in t.slice(0, whole).combine_chunks().to_batches(FRAME_BATCH_ROWS):
+                    w.write_batch(b)
+                carry = t.slice(whole)
+            if carry is not None and carry.num_rows:
+                for b in carry.combine_chunks().to_batches(FRAME_BATCH_ROWS):
+                    w.write_batch(b)
+        rows = pa.table(
+            {
+                "recording_id": pa.array(rids, pa.string()),
+                "row_start": pa.array(starts, pa.int64()),
+                "row_end": pa.array([*starts[1:], row], pa.int64()),
+            }
+        )
+        rows_tmp = tmp.with_suffix(".rows.parquet")
+        pq.write_table(rows, rows_tmp)
+        os.replace(rows_tmp, final.with_suffix(".rows.parquet"))
+        os.replace(tmp, final)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        tmp.with_suffix(".rows.parquet").unlink(missing_ok=True)
+        raise
+    for old in out_dir.glob(f"{source}-*.arrow"):
+        if old != final:
+            old.unlink(missing_ok=True)  # open readers keep their mapping
+            old.with_suffix(".rows.parquet").unlink(missing_ok=True)
+    return final
+
+
+@dataclass
+class _SourceFrames:
+    reader: pa.ipc.RecordBatchFileReader
+    rids: list[str]
+    row_start: np.ndarray
+    row_end: np.ndarray
 
 
 class FrameStore:
-    """Row-group map of the hand_frames table; `read` returns a clip's frames as Arrow."""
+    """Frames of clips from the per-source serving copies (built or reused at construction)."""
 
     def __init__(self, data_dir: str | Path):
         self.data_dir = Path(data_dir)
-        self._groups: dict[str, list[_RowGroup]] = {}
-        self._mins: dict[str, list[str]] = {}
-        self._reach: dict[str, list[str]] = {}  # running max of max_rid: where a backward scan may stop
-        self._meta: dict[Path, pq.FileMetaData] = {}
-        base = warehouse.table_dir(data_dir, "hand_frames")
-        for part in sorted(base.glob("source=*")):
-            source = part.name.split("=", 1)[1]
-            groups = []
-            for f in sorted(part.glob("*.parquet")):
-                meta = pq.read_metadata(f)
-                self._meta[f] = meta
-                col = meta.schema.names.index("recording_id")
-                for i in range(meta.num_row_groups):
-                    rg = meta.row_group(i)
-                    st = rg.column(col).statistics
-                    if rg.num_rows == 0:
-                        continue
-                    if st is None or not st.has_min_max:
-                        groups.append(_RowGroup("", "\U0010ffff", f, i))  # no stats: always read
-                    else:
-                        groups.append(_RowGroup(st.min, st.max, f, i))
-            groups.sort(key=lambda g: (g.min_rid, str(g.file), g.index))
-            self._groups[source] = groups
-            self._mins[source] = [g.min_rid for g in groups]
-            reach, top = [], ""
-            for g in groups:
-                top = max(top, g.max_rid)
-                reach.append(top)
-            self._reach[source] = reach
-
-    def row_groups(self, source: str, recording_id: str) -> list[_RowGroup]:
-        groups = self._groups.get(source, [])
-        reach = self._reach.get(source, [])
-        i = bisect.bisect_right(self._mins.get(source, []), recording_id) - 1
-        found = []
-        while i >= 0 and reach[i] >= recording_id:
-            if groups[i].max_rid >= recording_id:
-                found.append(groups[i])
-            i -= 1
-        return found[::-1]
+        self.fingerprint = "|".join(
+            f"{s}:{frames_fingerprint(source_files(data_dir, s))}" for s in sources_with_frames(data_dir)
+        )
+        self._sources: dict[str, _SourceFrames] = {}
+        for source in sources_with_frames(data_dir):
+            path = build_frame_cache(data_dir, source)
+            rows = pq.read_table(path.with_suffix(".rows.parquet"))
+            self._sources[source] = _SourceFrames(
+                pa.ipc.open_file(pa.memory_map(str(path))),
+                rows["recording_id"].to_pylist(),
+                rows["row_start"].to_numpy(),
+                rows["row_end"].to_numpy(),
+            )
 
     def read(self, source: str, recording_id: str, t_start: float, t_end: float) -> pa.Table:
         """Frames of `recording_id` with t_start <= t_s <= t_end, by frame_index."""
-        parts = []
-        by_file: dict[Path, list[int]] = {}
-        for g in self.row_groups(source, recording_id):
-            by_file.setdefault(g.file, []).append(g.index)
-        for f, idx in by_file.items():
-            pf = pq.ParquetFile(f, metadata=self._meta[f])
-            t = pf.read_row_groups(idx, columns=["recording_id", *FRAME_COLUMNS])
-            mask = pc.and_(
-                pc.equal(t["recording_id"], recording_id),
-                pc.and_(pc.greater_equal(t["t_s"], t_start), pc.less_equal(t["t_s"], t_end)),
-            )
-            parts.append(t.filter(mask).select(FRAME_COLUMNS))
-        if not parts:
+        sf = self._sources.get(source)
+        if sf is None:
             return FRAME_SCHEMA.empty_table()
-        out = pa.concat_tables(parts).cast(FRAME_SCHEMA)
-        return out.sort_by("frame_index")
+        i = bisect.bisect_left(sf.rids, recording_id)
+        if i == len(sf.rids) or sf.rids[i] != recording_id:
+            return FRAME_SCHEMA.empty_table()
+        a, b = int(sf.row_start[i]), int(sf.row_end[i])
+        first, last = a // FRAME_BATCH_ROWS, (b - 1) // FRAME_BATCH_ROWS
+        batches = [sf.reader.get_batch(k) for k in range(first, last + 1)]
+        t = pa.Table.from_batches(batches, schema=FRAME_SCHEMA).slice(a - first * FRAME_BATCH_ROWS, b - a)
+        ts = t.column("t_s")
+        mask = pc.and_(pc.greater_equal(ts, t_start), pc.less_equal(ts, t_end))
+        return t.filter(mask)
 
 
 def fixed_to_numpy(col: pa.ChunkedArray | pa.Array, shape: tuple[int, ...], dtype) -> np.ndarray:

@@ -16,23 +16,31 @@ built from, so a changed warehouse gets a new index and the old one is never hal
 from __future__ import annotations
 
 import base64
+import bisect
 import hashlib
 import json
+import logging
 import os
+import shutil
 import threading
+import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import duckdb
 import duckdb_extension_fts
+import numpy as np
+import pyarrow as pa
 
 from openego_assets import warehouse
 from openego_assets.licenses import LICENSES
 from schemas.records import LicenseInfo
+from schemas.sources import ACTORS, SOURCE_IDS
 
-INDEX_FORMAT = 1
+INDEX_FORMAT = 4
+log = logging.getLogger("openego.api.index")
 BM25_K1 = 1.2
 BM25_B = 0.75
 WEIGHT_SCALE = 1_000_000
@@ -76,7 +84,7 @@ def warehouse_fingerprint(data_dir: str | Path) -> str:
 
 
 def index_path(data_dir: str | Path, fingerprint: str) -> Path:
-    return index_dir(data_dir) / f"index-{fingerprint}.duckdb"
+    return index_dir(data_dir) / f"index-{fingerprint}"
 
 
 def load_fts(con: duckdb.DuckDBPyConnection) -> None:
@@ -89,28 +97,36 @@ def _build_sql(data_dir: str | Path) -> list[str]:
     src = {t: warehouse.view_source_sql(data_dir, t) for t in _INPUT_TABLES}
     k1, b, scale = BM25_K1, BM25_B, WEIGHT_SCALE
     return [
-        f"CREATE TEMP TABLE recs AS SELECT recording_id, any_value(task) AS task FROM {src['recordings']} "
-        "GROUP BY recording_id",
+        f"""CREATE TEMP TABLE recs AS
+            SELECT recording_id, any_value(task) AS task,
+                   (row_number() OVER (ORDER BY recording_id))::INTEGER AS rec_ord
+            FROM {src["recordings"]} GROUP BY recording_id""",
         "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY task) - 1)::INTEGER AS task_id, task "
         "FROM (SELECT DISTINCT task FROM recs WHERE task IS NOT NULL)",
+        f"CREATE TABLE source_codes AS SELECT * FROM (VALUES {_codes(SOURCE_IDS)}) v(code, source)",
+        f"CREATE TABLE actor_codes AS SELECT * FROM (VALUES {_codes(ACTORS)}) v(code, actor)",
+        # Integer sort keys: sorting 3.4M rows by numbers is much cheaper than by strings.
         f"""CREATE TEMP TABLE prims AS
             SELECT p.primitive_id, p.recording_id, split_part(p.recording_id, '/', 1) AS source,
                    r.task, t.task_id, p.actor, p.label, coalesce(p.objects, []) AS objects,
-                   array_to_string(coalesce(p.objects, []), ' ') AS objects_text, p.t_start, p.t_end
+                   array_to_string(coalesce(p.objects, []), ' ') AS objects_text, p.t_start, p.t_end,
+                   sc.code AS src, ac.code AS act, coalesce(r.rec_ord, 0) AS rec_ord,
+                   -- 64-bit text key: two different texts colliding has probability ~n^2/2^65
+                   hash(p.label, array_to_string(coalesce(p.objects, []), ' ')) AS text_id
             FROM {src["primitives"]} p LEFT JOIN recs r USING (recording_id)
             LEFT JOIN tasks t ON t.task = r.task
-            QUALIFY row_number() OVER (PARTITION BY p.primitive_id ORDER BY p.t_start) = 1""",
-        "CREATE TABLE texts AS SELECT (row_number() OVER (ORDER BY label, objects_text))::INTEGER AS text_id, "
-        "label, objects_text FROM (SELECT DISTINCT label, objects_text FROM prims)",
+            JOIN source_codes sc ON sc.source = split_part(p.recording_id, '/', 1)
+            JOIN actor_codes ac ON ac.actor = p.actor""",
+        "CREATE TABLE texts AS SELECT text_id, any_value(label) AS label, any_value(objects_text) AS objects_text "
+        "FROM prims GROUP BY text_id",
+        # One sort; row_number() OVER () numbers the rows in that order (checked below by `runs`).
         """CREATE TABLE clips AS
-            SELECT (row_number() OVER (ORDER BY source, task_id NULLS LAST, actor, recording_id, t_start,
-                    primitive_id) - 1)::INTEGER AS seq,
-                   replace(replace(rtrim(to_base64(encode(primitive_id)), '='), '+', '-'), '/', '_')
-                     AS clip_id,
-                   primitive_id, recording_id, source, task, task_id, actor, label, objects, t_start, t_end,
-                   x.text_id
-            FROM prims JOIN texts x USING (label, objects_text)
-            ORDER BY seq""",
+            SELECT (row_number() OVER () - 1)::INTEGER AS seq, * FROM (
+              SELECT replace(replace(rtrim(to_base64(encode(primitive_id)), '='), '+', '-'), '/', '_')
+                       AS clip_id,
+                     primitive_id, recording_id, source, task, task_id, actor, label, objects, t_start,
+                     t_end, text_id, src, act
+              FROM prims ORDER BY src, task_id NULLS LAST, act, rec_ord, t_start, primitive_id)""",
         "PRAGMA create_fts_index('texts', 'text_id', 'label', 'objects_text', stemmer = 'porter', "
         "stopwords = 'english', ignore = '(\\.|[^a-z0-9])+', strip_accents = 1, lower = 1, overwrite = 1)",
         """CREATE TEMP TABLE text_terms AS
@@ -121,20 +137,27 @@ def _build_sql(data_dir: str | Path) -> list[str]:
             LEFT JOIN fts_main_texts.docs d ON d.name = c.text_id""",
         "CREATE TABLE bm25_stats AS SELECT count(*) AS num_docs, coalesce(avg(len), 0) AS avgdl FROM doc_len",
         """CREATE TEMP TABLE raw_postings AS
-            SELECT tt.termid, c.seq, tt.tf, tt.len, c.source, c.task_id, c.actor
+            SELECT tt.termid, c.seq, tt.tf, tt.len, c.src, c.task_id, c.act
             FROM clips c JOIN text_terms tt USING (text_id)""",
         "CREATE TABLE term_df AS SELECT termid, count(*) AS df FROM raw_postings GROUP BY termid",
         f"""CREATE TABLE postings AS
-            SELECT p.termid, p.seq, p.source, p.task_id, p.actor,
+            SELECT p.termid, p.seq, p.src, p.task_id, p.act,
                    round({scale} * ln(1 + (s.num_docs - f.df + 0.5) / (f.df + 0.5))
                          * p.tf * ({k1} + 1) / (p.tf + {k1} * (1 - {b} + {b} * p.len / s.avgdl)))::INTEGER
                      AS w
             FROM raw_postings p JOIN term_df f USING (termid), bm25_stats s
             ORDER BY p.termid, p.seq""",
         "DROP TABLE fts_main_texts.terms",
-        "CREATE INDEX clips_clip_id ON clips (clip_id)",
-        "CREATE INDEX clips_seq ON clips (seq)",
+        # Each (source, task, actor) is one contiguous run of seq: the filter index.
+        """CREATE TABLE runs AS
+            SELECT src, task_id, act, min(seq) AS lo, max(seq) + 1 AS hi, count(*) AS n
+            FROM clips GROUP BY ALL ORDER BY lo""",
     ]
+
+
+def _codes(values: Sequence[str]) -> str:
+    # Our own constants (source and actor ids), not client input.
+    return ", ".join(f"({i}, '{v}')" for i, v in enumerate(values))
 
 
 def _licenses_table(data_dir: str | Path) -> list[LicenseInfo]:
@@ -147,42 +170,81 @@ def _licenses_table(data_dir: str | Path) -> list[LicenseInfo]:
 
 
 def build_index(
-    data_dir: str | Path, *, force: bool = False, memory_limit: str = "2GB", threads: int = 2
+    data_dir: str | Path, *, force: bool = False, memory_limit: str = "3GB", threads: int = 2
 ) -> Path:
-    """Build (or reuse) the serving index for the warehouse as it is now; returns its path."""
+    """Build (or reuse) the serving index folder for the warehouse as it is now; returns its path."""
     fp = warehouse_fingerprint(data_dir)
     final = index_path(data_dir, fp)
-    if final.exists() and not force:
+    if (final / "index.duckdb").exists() and not force:
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.with_name(f".tmp-{uuid.uuid4().hex[:8]}-{final.name}")
-    con = duckdb.connect(str(tmp), config={"memory_limit": memory_limit, "threads": threads})
+    tmp.mkdir()
+    con = duckdb.connect(str(tmp / "index.duckdb"), config={"memory_limit": memory_limit, "threads": threads})
     try:
         con.execute(f"SET temp_directory = '{final.parent / '.duckdb_tmp'}'")
         con.execute("SET preserve_insertion_order = true")
+        con.execute("SET enable_progress_bar = false")
         load_fts(con)
         for stmt in _build_sql(data_dir):
+            t0 = time.perf_counter()
             con.execute(stmt)
+            log.debug("%.2f s  %s", time.perf_counter() - t0, " ".join(stmt.split())[:80])
+        broken = con.execute("SELECT count(*) FROM runs WHERE n <> hi - lo").fetchone()[0]
+        if broken:
+            raise RuntimeError(f"{tmp}: clip order is not grouped by (source, task, actor)")
         lic = _licenses_table(data_dir)
-        con.execute(
-            "CREATE TABLE licenses (source VARCHAR, info VARCHAR)",
-        )
+        con.execute("CREATE TABLE licenses (source VARCHAR, info VARCHAR)")
         con.executemany("INSERT INTO licenses VALUES (?, ?)", [(x.source, x.model_dump_json()) for x in lic])
         con.execute("CREATE TABLE meta (key VARCHAR, value VARCHAR)")
         con.executemany(
             "INSERT INTO meta VALUES (?, ?)", [("fingerprint", fp), ("format", str(INDEX_FORMAT))]
         )
+        t0 = time.perf_counter()
+        _export_serving_arrays(con, tmp)
+        log.debug("%.2f s  export serving arrays", time.perf_counter() - t0)
         con.execute("CHECKPOINT")
     except BaseException:
         con.close()
-        tmp.unlink(missing_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     con.close()
-    os.replace(tmp, final)
-    for old in final.parent.glob("index-*.duckdb"):
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    for old in final.parent.glob("index-*"):
         if old != final:
-            old.unlink(missing_ok=True)  # open readers keep their inode
+            shutil.rmtree(old, ignore_errors=True)  # open readers keep their mapped files
     return final
+
+
+def _write_arrow(reader: pa.RecordBatchReader, path: Path) -> None:
+    # Uncompressed, so the server maps it and `take` reads only the rows it needs.
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, reader.schema) as w:
+        for batch in reader:
+            w.write_batch(batch)
+
+
+def _export_serving_arrays(con: duckdb.DuckDBPyConnection, out: Path) -> None:
+    """What the server maps: clip rows by seq, clip ids sorted, per-clip codes, impact postings."""
+    _write_arrow(
+        con.execute(f"SELECT {_CLIP_COLS} FROM clips ORDER BY seq").to_arrow_reader(65_536),
+        out / "clips.arrow",
+    )
+    _write_arrow(
+        con.execute("SELECT clip_id, seq FROM clips ORDER BY clip_id").to_arrow_reader(65_536),
+        out / "clip_ids.arrow",
+    )
+    codes = con.execute("SELECT src, coalesce(task_id, -1) AS task, act FROM clips ORDER BY seq").fetchnumpy()
+    np.save(out / "src.npy", np.asarray(codes["src"], np.int8))
+    np.save(out / "task.npy", np.asarray(codes["task"], np.int32))
+    np.save(out / "act.npy", np.asarray(codes["act"], np.int8))
+    post = con.execute("SELECT termid, seq, w FROM postings ORDER BY termid, w DESC, seq").fetchnumpy()
+    termid = np.asarray(post["termid"], np.int64)
+    n_terms = int(con.execute("SELECT coalesce(max(termid), -1) + 1 FROM fts_main_texts.dict").fetchone()[0])
+    np.save(out / "post_offsets.npy", np.searchsorted(termid, np.arange(n_terms + 1)).astype(np.int64))
+    np.save(out / "post_seq.npy", np.asarray(post["seq"], np.int32))
+    np.save(out / "post_w.npy", np.asarray(post["w"], np.int32))
 
 
 @dataclass(frozen=True)
@@ -210,35 +272,47 @@ _CLIP_COLS = "seq, clip_id, primitive_id, recording_id, source, task, actor, lab
 
 @dataclass(frozen=True)
 class ClipFilter:
-    """Server-side filter: every value becomes a bound parameter, never SQL text."""
+    """Server-side filter (visible or withheld sources, task ids, actor); never SQL text."""
 
     sources: Sequence[str]
     task_ids: Sequence[int] | None = None  # None: any task
     actor: str | None = None
-
-    def where(self, source_col: str = "source") -> tuple[str, list]:
-        clauses = [f"{source_col} IN ({', '.join('?' * len(self.sources))})"]
-        params: list = list(self.sources)
-        if self.task_ids is not None:
-            clauses.append(f"task_id IN ({', '.join('?' * len(self.task_ids))})")
-            params += list(self.task_ids)
-        if self.actor is not None:
-            clauses.append("actor = ?")
-            params.append(self.actor)
-        return " AND ".join(clauses), params
 
     @property
     def empty(self) -> bool:
         return not self.sources or (self.task_ids is not None and not self.task_ids)
 
 
+class _SortedStrings:
+    """Binary-searchable view of a sorted Arrow string column (no copy into Python)."""
+
+    def __init__(self, col: pa.ChunkedArray):
+        self._col = col
+
+    def __len__(self) -> int:
+        return len(self._col)
+
+    def __getitem__(self, i: int) -> str:
+        return self._col[i].as_py()
+
+
 class ClipIndex:
-    """Read-only queries on one index file; one DuckDB cursor per thread."""
+    """Read-only queries on one index folder.
+
+    Everything a request touches is memory-mapped from files the build wrote (RSS stays bounded by
+    the pages in use): clip rows by seq (Arrow), per-clip source/task/actor codes, and postings
+    per term (numpy). Filters without text never scan: each (source, task, actor) is a run of seq
+    (`runs`), so a page is the next `limit` seqs of the selected runs and a count is a sum. Text
+    scores sum the query terms' integer weights per clip; ties break by seq. DuckDB (with the fts
+    extension) only tokenizes and stems the query, exactly as it did the labels.
+    """
 
     def __init__(self, path: str | Path, *, memory_limit: str = "1GB", threads: int = 2):
         self.path = Path(path)
         self._con = duckdb.connect(
-            str(self.path), read_only=True, config={"memory_limit": memory_limit, "threads": threads}
+            str(self.path / "index.duckdb"),
+            read_only=True,
+            config={"memory_limit": memory_limit, "threads": threads},
         )
         load_fts(self._con)
         self._local = threading.local()
@@ -249,6 +323,25 @@ class ClipIndex:
             for s, j in self._con.execute("SELECT source, info FROM licenses").fetchall()
         }
         self.tasks: dict[str, int] = dict(self._con.execute("SELECT task, task_id FROM tasks").fetchall())
+        self._terms: dict[str, int] = dict(
+            self._con.execute("SELECT term, termid FROM fts_main_texts.dict").fetchall()
+        )
+        runs = self._con.execute(
+            "SELECT src, coalesce(task_id, -1) AS task, act, lo, hi FROM runs ORDER BY lo"
+        ).fetchnumpy()
+        self._run_src, self._run_task, self._run_act, self._run_lo, self._run_hi = (
+            np.asarray(runs[k]).astype(np.int64) for k in ("src", "task", "act", "lo", "hi")
+        )
+        self.num_clips = int(self._run_hi.max()) if len(self._run_hi) else 0
+        self._clips = pa.ipc.open_file(pa.memory_map(str(self.path / "clips.arrow"))).read_all()
+        ids = pa.ipc.open_file(pa.memory_map(str(self.path / "clip_ids.arrow"))).read_all()
+        self._ids = _SortedStrings(ids["clip_id"])
+        self._id_seq = ids["seq"]
+        load = lambda name: np.load(self.path / name, mmap_mode="r")  # noqa: E731
+        self._src, self._task, self._act = load("src.npy"), load("task.npy"), load("act.npy")
+        self._post_off = np.load(self.path / "post_offsets.npy")
+        self._post_seq, self._post_w = load("post_seq.npy"), load("post_w.npy")
+        self._n_tasks = max(self.tasks.values(), default=-1) + 1
 
     def _cur(self) -> duckdb.DuckDBPyConnection:
         cur = getattr(self._local, "cur", None)
@@ -267,41 +360,87 @@ class ClipIndex:
         return sorted(i for t, i in self.tasks.items() if p in t.casefold())
 
     def term_ids(self, text: str) -> list[int]:
-        """The index's term ids of the query's stemmed, stop-word-free words."""
-        rows = (
+        """The index's term ids of the query's words, tokenized and stemmed by the fts extension."""
+        text = "".join(ch if ch.isprintable() else " " for ch in text)
+        stems = (
             self._cur()
-            .execute(
-                "SELECT DISTINCT d.termid FROM fts_main_texts.dict d WHERE d.term IN "
-                "(SELECT stem(unnest(fts_main_texts.tokenize(?)), 'porter'))",
-                [text],
-            )
+            .execute("SELECT DISTINCT stem(unnest(fts_main_texts.tokenize(?)), 'porter')", [text])
             .fetchall()
         )
-        return sorted(int(r[0]) for r in rows)
+        return sorted({self._terms[t] for (t,) in stems if t in self._terms})
 
-    @staticmethod
-    def _rows(rows: list[tuple], scores: Mapping[int, int] | None = None) -> list[ClipRow]:
-        return [ClipRow(*r, score_units=None if scores is None else scores[r[0]]) for r in rows]
+    # --- filters -------------------------------------------------------------------------
+
+    def _runs(self, flt: ClipFilter) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of the runs the filter selects, in seq order."""
+        mask = np.isin(self._run_src, [SOURCE_IDS.index(s) for s in flt.sources])
+        if flt.task_ids is not None:
+            mask &= np.isin(self._run_task, list(flt.task_ids))
+        if flt.actor is not None:
+            mask &= self._run_act == ACTORS.index(flt.actor)
+        return self._run_lo[mask], self._run_hi[mask]
+
+    def _accepts(self, flt: ClipFilter, seqs: np.ndarray) -> np.ndarray:
+        """Which of `seqs` pass the filter (by the per-clip codes)."""
+        src_ok = np.zeros(len(SOURCE_IDS), bool)
+        src_ok[[SOURCE_IDS.index(s) for s in flt.sources]] = True
+        ok = src_ok[self._src[seqs]]
+        if flt.task_ids is not None:
+            task_ok = np.zeros(self._n_tasks + 1, bool)  # index 0: no task
+            task_ok[[t + 1 for t in flt.task_ids if 0 <= t < self._n_tasks]] = True
+            ok &= task_ok[self._task[seqs] + 1]
+        if flt.actor is not None:
+            ok &= self._act[seqs] == ACTORS.index(flt.actor)
+        return ok
+
+    def _rows_by_seq(self, seqs: Sequence[int], scores: Sequence[int] | None = None) -> list[ClipRow]:
+        if not len(seqs):
+            return []
+        rows = self._clips.take(pa.array(np.asarray(seqs, np.int64))).to_pylist()
+        if scores is None:
+            return [ClipRow(**r) for r in rows]
+        return [ClipRow(**r, score_units=int(w)) for r, w in zip(rows, scores, strict=True)]
 
     def list_clips(self, flt: ClipFilter, after_seq: int | None, limit: int) -> list[ClipRow]:
         if flt.empty:
             return []
-        where, params = flt.where()
-        if after_seq is not None:
-            where += " AND seq > ?"
-            params.append(after_seq)
-        rows = (
-            self._cur()
-            .execute(f"SELECT {_CLIP_COLS} FROM clips WHERE {where} ORDER BY seq LIMIT ?", [*params, limit])
-            .fetchall()
-        )
-        return self._rows(rows)
+        los, his = self._runs(flt)
+        start = -1 if after_seq is None else after_seq
+        seqs: list[int] = []
+        for lo, hi in zip(los.tolist(), his.tolist(), strict=True):
+            if hi <= start + 1:
+                continue
+            a = max(lo, start + 1)
+            seqs += range(a, min(hi, a + limit - len(seqs)))
+            if len(seqs) >= limit:
+                break
+        return self._rows_by_seq(seqs)
 
     def count_clips(self, flt: ClipFilter) -> int:
         if flt.empty:
             return 0
-        where, params = flt.where()
-        return int(self._cur().execute(f"SELECT count(*) FROM clips WHERE {where}", params).fetchone()[0])
+        los, his = self._runs(flt)
+        return int((his - los).sum())
+
+    # --- text ----------------------------------------------------------------------------
+
+    def _matches(self, terms: Sequence[int], flt: ClipFilter) -> tuple[np.ndarray, np.ndarray]:
+        """(seq, score units) of the clips matching any term and the filter, one row per clip."""
+        parts = [
+            (int(self._post_off[t]), int(self._post_off[t + 1]))
+            for t in terms
+            if 0 <= t < len(self._post_off) - 1
+        ]
+        if not parts:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        seqs = np.concatenate([self._post_seq[a:b] for a, b in parts]).astype(np.int64)
+        w = np.concatenate([self._post_w[a:b] for a, b in parts]).astype(np.int64)
+        ok = self._accepts(flt, seqs)
+        seqs, w = seqs[ok], w[ok]
+        if len(parts) > 1:  # a clip may match several terms: sum its weights (exact, in integers)
+            seqs, inv = np.unique(seqs, return_inverse=True)
+            w = np.bincount(inv, weights=w, minlength=len(seqs)).astype(np.int64)
+        return seqs, w
 
     def search_clips(
         self, terms: Sequence[int], flt: ClipFilter, after: tuple[int, int] | None, limit: int
@@ -309,37 +448,25 @@ class ClipIndex:
         """Top clips by BM25 over `terms`, then by seq; `after` = (score units, seq) of the last seen."""
         if flt.empty or not terms:
             return []
-        where, params = flt.where()
-        term_in = ", ".join("?" * len(terms))
-        having, hparams = "", []
+        seqs, w = self._matches(terms, flt)
+        # One int64 key orders by (score desc, seq asc): scores < 2^31, seq < 2^31.
+        key = (np.int64(2**31) - w) * np.int64(2**31) + seqs
         if after is not None:
-            having = "HAVING sum(w) < ? OR (sum(w) = ? AND seq > ?)"
-            hparams = [after[0], after[0], after[1]]
-        cur = self._cur()
-        top = cur.execute(
-            f"SELECT seq, sum(w)::BIGINT AS score FROM postings WHERE termid IN ({term_in}) AND {where} "
-            f"GROUP BY seq {having} ORDER BY score DESC, seq LIMIT ?",
-            [*terms, *params, *hparams, limit],
-        ).fetchall()
-        if not top:
-            return []
-        scores = {int(s): int(w) for s, w in top}
-        seqs = [s for s, _ in top]
-        rows = cur.execute(
-            f"SELECT {_CLIP_COLS} FROM clips WHERE seq IN ({', '.join('?' * len(seqs))})", seqs
-        ).fetchall()
-        rank = {s: i for i, s in enumerate(seqs)}
-        rows.sort(key=lambda r: rank[r[0]])
-        return self._rows(rows, scores)
+            key = key[key > (2**31 - after[0]) * 2**31 + after[1]]
+        if len(key) > limit:
+            key = np.partition(key, limit - 1)[:limit]
+        key = np.sort(key)
+        top_seq = key % 2**31
+        top_w = 2**31 - key // 2**31
+        return self._rows_by_seq(top_seq, top_w)
 
     def count_search(self, terms: Sequence[int], flt: ClipFilter) -> int:
         if flt.empty or not terms:
             return 0
-        where, params = flt.where()
-        term_in = ", ".join("?" * len(terms))
-        sql = f"SELECT count(DISTINCT seq) FROM postings WHERE termid IN ({term_in}) AND {where}"
-        return int(self._cur().execute(sql, [*terms, *params]).fetchone()[0])
+        return len(self._matches(terms, flt)[0])
 
     def clip(self, clip_id: str) -> ClipRow | None:
-        rows = self._cur().execute(f"SELECT {_CLIP_COLS} FROM clips WHERE clip_id = ?", [clip_id]).fetchall()
-        return self._rows(rows)[0] if rows else None
+        i = bisect.bisect_left(self._ids, clip_id)
+        if i == len(self._ids) or self._ids[i] != clip_id:
+            return None
+        return self._rows_by_seq([self._id_seq[i].as_py()])[0]

@@ -1,32 +1,29 @@
 """The running server's state: settings, key store, current index and frame store.
 
-The index is rebuilt in the background when the warehouse files change (checked at most every
-`index_check_interval_s`); requests keep using the previous index until the new one is ready.
+Index and frame cache are rebuilt in the background when the warehouse files change (checked at
+most every `index_check_interval_s`); requests keep using the previous ones until the new ones
+are ready, then switch.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 import time
 from pathlib import Path
 
-from api.frames import FrameStore
+from api.frames import FrameStore, frames_fingerprint, source_files, sources_with_frames
 from api.index import ClipIndex, build_index, warehouse_fingerprint
 from api.keys import KeyStore
 from api.settings import ApiSettings
-from openego_assets import warehouse
 
 log = logging.getLogger("openego.api")
 
 
-def _frames_fingerprint(data_dir: Path) -> str:
-    h = hashlib.sha256()
-    for f in sorted(warehouse.table_dir(data_dir, "hand_frames").glob("source=*/*.parquet")):
-        st = f.stat()
-        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()
+def current_frames_fingerprint(data_dir: Path) -> str:
+    return "|".join(
+        f"{s}:{frames_fingerprint(source_files(data_dir, s))}" for s in sources_with_frames(data_dir)
+    )
 
 
 class Service:
@@ -35,7 +32,6 @@ class Service:
         self.data_dir = Path(settings.data_dir)
         self.keys = KeyStore.for_data_dir(self.data_dir)
         self._index = self._open_index(build_index(self.data_dir, memory_limit=settings.duckdb_memory_limit))
-        self._frames_fp = _frames_fingerprint(self.data_dir)
         self._frames = FrameStore(self.data_dir)
         self._last_check = time.monotonic()
         self._rebuilding = threading.Lock()
@@ -44,13 +40,16 @@ class Service:
         s = self.settings
         return ClipIndex(path, memory_limit=s.duckdb_memory_limit, threads=s.duckdb_threads)
 
-    def _rebuild(self) -> None:
+    def _rebuild(self, index: bool, frames: bool) -> None:
         try:
-            path = build_index(self.data_dir, memory_limit=self.settings.duckdb_memory_limit)
-            self._index = self._open_index(path)
-            log.info("serving index %s", path.name)
-        except Exception:  # keep serving the previous index; the next check retries
-            log.exception("index rebuild failed; still serving %s", self._index.path.name)
+            if index:
+                path = build_index(self.data_dir, memory_limit=self.settings.duckdb_memory_limit)
+                self._index = self._open_index(path)
+                log.info("serving index %s", path.name)
+            if frames:
+                self._frames = FrameStore(self.data_dir)
+        except Exception:  # keep serving the previous state; the next check retries
+            log.exception("rebuild failed; still serving %s", self._index.path.name)
         finally:
             self._rebuilding.release()
 
@@ -59,13 +58,10 @@ class Service:
         if now - self._last_check < self.settings.index_check_interval_s:
             return
         self._last_check = now
-        if warehouse_fingerprint(self.data_dir) != self._index.fingerprint and self._rebuilding.acquire(
-            blocking=False
-        ):
-            threading.Thread(target=self._rebuild, name="index-rebuild", daemon=True).start()
-        fp = _frames_fingerprint(self.data_dir)
-        if fp != self._frames_fp:
-            self._frames, self._frames_fp = FrameStore(self.data_dir), fp
+        index = warehouse_fingerprint(self.data_dir) != self._index.fingerprint
+        frames = current_frames_fingerprint(self.data_dir) != self._frames.fingerprint
+        if (index or frames) and self._rebuilding.acquire(blocking=False):
+            threading.Thread(target=self._rebuild, args=(index, frames), name="rebuild", daemon=True).start()
 
     @property
     def index(self) -> ClipIndex:
