@@ -127,7 +127,9 @@ def test_primitives_description_release_and_actor(read_all):
     got = read_all["test/basic_pick_place/0"]
     native = [p for p in got.primitives if p.origin == "native"]
     release = [p for p in got.primitives if p.origin == "release"]
-    assert len(native) == 1 and native[0].label.startswith("Put the")  # which_llm_description = '2'
+    attrs = got.extras["attrs"]
+    assert attrs["which_llm_description"] == "2" and attrs["llm_type"] == "reversible"  # bytes, decoded
+    assert len(native) == 1 and native[0].label == attrs["llm_description2"] != attrs["llm_description"]
     assert native[0].t_start == 0.0 and native[0].t_end == pytest.approx(got.recording.duration_s)
     assert release and all(p.actor in {"left_hand", "right_hand", "both_hands", "person"} for p in release)
     # The absent-left-hand episode's description is attributed to the right hand by its motion.

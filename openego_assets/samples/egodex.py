@@ -91,12 +91,12 @@ def _poses(camera_to_world: np.ndarray, p_cam: np.ndarray, rot: np.ndarray) -> n
 
 
 def _description(truth: RecordingData) -> tuple[str, str]:
+    """(what the episode shows, the reverse task's description), like EgoDex's LLM texts."""
+    labels = [p.label for p in truth.primitives] or ["the hands rest on the table"]
+    episode = ", then ".join(labels)
+    episode = episode[0].upper() + episode[1:] + "."
     objs = [o for p in truth.primitives for o in p.objects] or ["object"]
-    first, last = objs[0], objs[-1]
-    return (
-        f"Pick up the {first} from the table and put it in front of you.",
-        f"Put the {last} back where it was on the table.",
-    )
+    return episode, f"Put the {objs[-1]} back where it was on the table."
 
 
 def _write_hdf5(
@@ -150,19 +150,19 @@ def _write_hdf5(
             else:
                 c = rng.uniform(0.3, 1.0, n)
             conf_group.create_dataset(nm, data=c.astype(np.float32))
-        d1, d2 = _description(truth)
+        episode, reverse = _description(truth)
         objects = sorted({o for p in truth.primitives for o in p.objects})
         if variant == "reversible_bytes":
             # Fixed-length byte strings, as some files store them; which=2 picks description 2.
             f.attrs["llm_type"] = np.bytes_(b"reversible")
-            f.attrs["llm_description"] = np.bytes_(d1.encode())
-            f.attrs["llm_description2"] = np.bytes_(d2.encode())
+            f.attrs["llm_description"] = np.bytes_(reverse.encode())
+            f.attrs["llm_description2"] = np.bytes_(episode.encode())
             f.attrs["which_llm_description"] = np.bytes_(b"2")
             f.attrs["environment"] = np.bytes_(b"office_desk")
             f.attrs["object"] = np.bytes_(", ".join(objects).encode())
         else:
             f.attrs["llm_type"] = "irreversible"
-            f.attrs["llm_description"] = d1
+            f.attrs["llm_description"] = episode
             f.attrs["which_llm_description"] = "1"
             f.attrs["task"] = path.parent.name
             f.attrs["session_name"] = f"session_{rng.integers(100)}"
@@ -237,7 +237,7 @@ def write_samples(
         if render_video and variant != "absent_left_nan_rows":  # one episode has no mp4
             mp4 = render_recording_video(truth, h5.with_suffix(".mp4"))
 
-        d1, d2 = _description(truth)
+        episode, _ = _description(truth)
         objects = sorted({o for p in truth.primitives for o in p.objects})
         rec = truth.recording.model_copy(
             update={
@@ -260,7 +260,7 @@ def write_samples(
             t_end=rec.duration_s,
             actor=infer_actor(frames, 0.0, rec.duration_s),
             objects=objects if variant == "reversible_bytes" else [],
-            label=d2 if variant == "reversible_bytes" else d1,
+            label=episode,
             origin=Origin.NATIVE.value,
         )
         primitives = [native]

@@ -134,7 +134,7 @@ def _verb(label: str) -> str:
     return "handle"
 
 
-def _events(truth: RecordingData, variant: str) -> list[dict]:
+def _events(truth: RecordingData, variant: str, task: str) -> list[dict]:
     events = []
     for k, p in enumerate(truth.primitives):
         noun = p.objects[0].replace(" ", "_") if p.objects else "none"
@@ -167,7 +167,7 @@ def _events(truth: RecordingData, variant: str) -> list[dict]:
                 "end": t1,
                 "type": "range",
                 "attributes": {
-                    "Action sentence": f"The student works on the task: {truth.recording.task}.",
+                    "Action sentence": f"The student starts to {task}.",
                     "Verb": "work",
                     "Adjective": "none",
                     "Noun": "task",
@@ -197,7 +197,7 @@ def _events(truth: RecordingData, variant: str) -> list[dict]:
             "start": 0.0,
             "end": duration,
             "type": "range",
-            "attributes": {narration_key: f"The student does {truth.recording.task}."},
+            "attributes": {narration_key: f"The student is asked to {task} and does it step by step."},
         }
     )
     return events
@@ -312,7 +312,7 @@ def write_samples(
         else:
             width, height, K_video = WIDTH, HEIGHT, K
 
-        events = _events(truth, variant)
+        events = _events(truth, variant, task_type or task)
         if variant != "unlabelled_no_video":
             item = {
                 "video_name": session,
