@@ -169,6 +169,10 @@ def test_confidence_threshold_is_a_setting(sample):
         conf = np.stack([f[f"confidences/{n}"][()] for n in RIGHT_JOINTS], axis=1)
     np.testing.assert_array_equal(strict.frames.right_visible, conf > 0.9)
     assert strict.frames.right_visible.sum() < truths[ref.native_id].frames.right_visible.sum()
+    full_hd = EgoDexReader(image_size=(1920, 1080)).read(ref).recording
+    assert (full_hd.width, full_hd.height) == (1920, 1080)
+    with pytest.raises(TypeError):
+        get_reader("egodex", no_such_option=1)
 
 
 # --- camera axis convention: both branches --------------------------------------------------

@@ -381,3 +381,17 @@ def test_ingest_quarantines_the_bad_session_and_stores_the_rest(sample, tmp_path
     assert sorted(prims["label"].to_pylist()) == sorted(
         p.label for t in truths.values() for p in t.primitives
     )
+
+
+def test_sync_time_skew_is_checked_unless_disabled(sample, tmp_path):
+    root, truths = sample
+    export = _copy_session(root, tmp_path)
+    path = export / "Hands/Left_sync.txt"
+    _edit_line(path, 3, lambda s: "9.5" + s[s.index("\t") :])
+    with pytest.raises(ReaderError, match="line 4: sync_time 9.5") as e:
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    assert e.value.file == str(path)
+    got = HoloAssistReader(max_sync_skew_s=None).read(_ref(tmp_path, MAIN))
+    np.testing.assert_array_equal(got.frames.left_visible, truths[MAIN].frames.left_visible)
+    with pytest.raises(TypeError):
+        get_reader("holoassist", no_such_option=1)
