@@ -37,9 +37,9 @@ TINY = dict(
 
 @pytest.fixture(scope="module")
 def wh(tmp_path_factory) -> Path:
-    """6 recordings of 5 s (30 fps, 160x120 video; the 6th without video) over three sources."""
+    """6 recordings of 5 s at 30 fps over three sources; the first two with a 96x72 video."""
     d = tmp_path_factory.mktemp("wh")
-    build_sample_warehouse(d, num_recordings=6, duration_s=5.0, heldout_every=3, null_video_every=6, seed=3)
+    build_sample_warehouse(d, num_recordings=6, duration_s=5.0, width=96, height=72, heldout_every=3, num_videos=2, seed=3)
     return d
 
 
@@ -110,7 +110,7 @@ def test_store_resamples_and_windows_never_cross_recordings(wh: Path) -> None:
 def test_video_frames_are_decoded_once_cached_and_match_the_video(wh: Path, tmp_path: Path) -> None:
     cache = FrameCache(tmp_path, 32)
     store = load_store(wh, image_size=32, frame_cache=cache)
-    assert cache.decoded == 5  # five recordings have a video
+    assert cache.decoded == 2  # two recordings have a video
     again = FrameCache(tmp_path, 32)
     store2 = load_store(wh, image_size=32, frame_cache=again)
     assert again.decoded == 0  # served from the on-disk cache
@@ -127,7 +127,7 @@ def test_video_frames_are_decoded_once_cached_and_match_the_video(wh: Path, tmp_
     np.testing.assert_array_equal(store.images[store.rec_start[r0] + 10], expect)
     # The recording without video gets blank images, the others do not.
     no_video = [r["recording_id"] for r in rec if r["video_uri"] is None]
-    assert len(no_video) == 1
+    assert len(no_video) == 4
     rv = store.recording_ids.index(no_video[0])
     sl = slice(store.rec_start[rv], store.rec_start[rv] + store.rec_len[rv])
     assert not store.images[sl].any() and store.images[store.rec_start[r0] : store.rec_start[r0] + 5].any()

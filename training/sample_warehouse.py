@@ -29,10 +29,13 @@ def build_sample_warehouse(
     seed: int = 0,
     sources: tuple[str, ...] = DEFAULT_SOURCES,
     heldout_every: int = 5,
-    videos: bool = True,
-    null_video_every: int = 0,
+    num_videos: int | None = None,
 ) -> list:
-    """Generate, render and write `num_recordings` recordings; every `heldout_every`-th is held out."""
+    """Generate, render and write `num_recordings` recordings; every `heldout_every`-th is held out.
+
+    The first `num_videos` recordings (default: all) get a rendered MP4 as video_uri, the others
+    a null video_uri (rendering is the slow part).
+    """
     data_dir = Path(data_dir)
     truths = []
     by_source: dict[str, list] = {s: [] for s in sources}
@@ -47,7 +50,7 @@ def build_sample_warehouse(
             width=width,
             height=height,
         )
-        if videos and not (null_video_every and i % null_video_every == null_video_every - 1):
+        if num_videos is None or i < num_videos:
             path = render_recording_video(truth, data_dir / "videos" / src / f"rec_{i:03d}.mp4")
             truth.recording.video_uri = str(path.resolve())
         truths.append(truth)
