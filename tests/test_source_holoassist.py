@@ -163,6 +163,9 @@ def test_labels_from_verb_adjective_noun_and_task(read_all):
     assert all("_" not in p.label and "none" not in p.label.split() for p in fine)
     assert all(p.origin == "native" for p in got.primitives)
     assert got.recording.task == "setup gopro"
+    task = [p for p in got.primitives if p.primitive_id.endswith("#task")]
+    assert [(p.label, p.t_start, p.t_end) for p in task] == [("setup gopro", 0.0, got.recording.duration_s)]
+    assert not [p for p in read_all[ABSENT].primitives if p.primitive_id.endswith("#task")]
     assert read_all[ABSENT].recording.task is None  # taskType missing
     assert {p.actor for p in read_all[ABSENT].primitives} <= {"right_hand", "person"}
     assert read_all[UNLABELLED].primitives == [] and read_all[UNLABELLED].recording.task is None

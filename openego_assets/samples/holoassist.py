@@ -26,6 +26,7 @@ from openego_assets.sources.holoassist import (
     NUM_PSI_JOINTS,
     SOURCE,
     action_label,
+    task_primitive,
     ticks_to_unix_ns,
 )
 from openego_assets.transforms.actors import infer_actor
@@ -323,6 +324,8 @@ def write_samples(
                 item["taskType"] = task_type
             labels.append(item)
             primitives = _truth_primitives(truth, events, rid)
+            if task_type:
+                primitives.insert(0, task_primitive(rid, task_type, truth.frames, truth.recording.duration_s))
         else:
             primitives = []
         truth.frames.source_ts_ns = ticks_to_unix_ns(ticks)

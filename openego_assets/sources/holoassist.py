@@ -90,7 +90,8 @@ def read_table(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise ReaderError(path, f"cannot read: {e}") from e
-    rows = [line.rstrip("\r").split("\t") for line in text.split("\n") if line.strip()]
+    # A trailing tab or CR is tolerated; any other field-count difference is an error.
+    rows = [line.rstrip("\r\t ").split("\t") for line in text.split("\n") if line.strip()]
     if not rows:
         raise ReaderError(path, "file is empty")
     for i, r in enumerate(rows):
@@ -157,6 +158,20 @@ def action_label(attributes: dict[str, Any]) -> tuple[str, list[str]]:
     nouns = _words(attributes.get("Noun"))
     parts = [" and ".join(verbs), " ".join(adjectives), " and ".join(nouns)]
     return " ".join(p for p in parts if p), nouns
+
+
+def task_primitive(rid: str, task: str, frames: HandFrames, duration_s: float) -> Primitive:
+    """The session's taskType as a primitive spanning the whole session."""
+    return Primitive(
+        primitive_id=f"{rid}#task",
+        recording_id=rid,
+        t_start=0.0,
+        t_end=duration_s,
+        actor=infer_actor(frames, 0.0, duration_s),
+        objects=[],
+        label=task,
+        origin=Origin.NATIVE.value,
+    )
 
 
 class HoloAssistReader:
@@ -274,6 +289,8 @@ class HoloAssistReader:
         primitives, extras = [], {}
         if entry:
             primitives, extras = self._primitives(entry, rid, frames, Path(files["annotation"]))
+        if rec.task:
+            primitives.insert(0, task_primitive(rid, rec.task, frames, rec.duration_s))
         data = RecordingData(rec, frames, primitives, extras)
         data.validate(str(ref.path))
         return data
