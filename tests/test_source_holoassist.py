@@ -398,3 +398,17 @@ def test_sync_time_skew_is_checked_unless_disabled(sample, tmp_path):
     np.testing.assert_array_equal(got.frames.left_visible, truths[MAIN].frames.left_visible)
     with pytest.raises(TypeError):
         get_reader("holoassist", no_such_option=1)
+
+
+def test_nan_camera_pose_row_makes_that_frame_missing(sample, tmp_path):
+    root, truths = sample
+    export = _copy_session(root, tmp_path)
+    pose = export / "Video/Pose_sync.txt"
+    _edit_line(pose, 5, lambda s: "\t".join(s.split("\t")[:2] + ["NaN"] * 16))
+    got = HoloAssistReader().read(_ref(tmp_path, MAIN))
+    truth = truths[MAIN].frames
+    for hand in ("left", "right"):
+        assert not got.frames.visible(hand)[5].any()
+        keep = np.ones(len(truth), bool)
+        keep[5] = False
+        np.testing.assert_array_equal(got.frames.visible(hand)[keep], truth.visible(hand)[keep])
