@@ -296,7 +296,10 @@ def test_wrong_column_count_raises_reader_error(sample, tmp_path):
     _edit_line(path, 4, lambda s: s.rsplit("\t", 1)[0])
     with pytest.raises(ReaderError) as e:
         HoloAssistReader().read(_ref(tmp_path, MAIN))
-    assert e.value.file == str(path) and "line 5 has 470 tab-separated fields, expected 471" in e.value.reason
+    assert (
+        e.value.file == str(path)
+        and "line 5 has 470 tab-separated fields, expected 471 fields" in e.value.reason
+    )
 
 
 def test_nan_pose_flagged_valid_raises_reader_error(sample, tmp_path):
@@ -330,6 +333,13 @@ def test_misaligned_and_malformed_files_raise_reader_error(sample, tmp_path):
     _edit_line(pose, 2, lambda s: s.replace("\t", "\tx", 1))
     with pytest.raises(ReaderError, match="non-numeric"):
         HoloAssistReader().read(_ref(tmp_path, MAIN))
+    pose.write_text(original)
+    lines = original.splitlines(keepends=True)
+    pose.write_text("".join(lines[:3] + ["\n"] + lines[3:]))  # a blank line mid-file shifts every frame
+    with pytest.raises(ReaderError, match="line 4 is empty"):
+        HoloAssistReader().read(_ref(tmp_path, MAIN))
+    pose.write_text(original + "\n\n")  # trailing blank lines are fine
+    assert HoloAssistReader().read(_ref(tmp_path, MAIN)).recording.num_frames == len(lines)
     pose.write_text(original)
     intr = export / "Video/Intrinsics.txt"
     intr.write_text("\t".join(intr.read_text().split()[:-1]) + "\n")

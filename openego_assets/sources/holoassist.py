@@ -90,13 +90,16 @@ def read_table(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise ReaderError(path, f"cannot read: {e}") from e
-    # A trailing tab or CR is tolerated; any other field-count difference is an error.
-    rows = [line.rstrip("\r\t ").split("\t") for line in text.split("\n") if line.strip()]
-    if not rows:
+    # Row i is frame i, so only trailing blank lines may be skipped. A trailing tab or CR is
+    # tolerated; any other field-count difference is an error.
+    lines = text.rstrip("\r\n\t ").split("\n") if text.strip() else []
+    if not lines:
         raise ReaderError(path, "file is empty")
+    rows = [line.rstrip("\r\t ").split("\t") for line in lines]
     for i, r in enumerate(rows):
         if len(r) != columns:
-            raise ReaderError(path, f"line {i + 1} has {len(r)} tab-separated fields, expected {columns}")
+            what = "is empty" if r == [""] else f"has {len(r)} tab-separated fields"
+            raise ReaderError(path, f"line {i + 1} {what}, expected {columns} fields")
     try:
         values = np.array(rows, dtype=np.float64)
         ticks = np.array([int(r[1]) for r in rows], np.int64)
