@@ -104,14 +104,19 @@ def hand_capsules(
     return caps
 
 
+def _dot(points: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) . (3,) written out: a BLAS matrix-vector call is slow on a busy, shared CPU."""
+    return points[:, 0] * v[0] + points[:, 1] * v[1] + points[:, 2] * v[2]
+
+
 def _capsule_hits(rays: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
     """Hit distance t (P,) (inf if none) and unit normal (P, 3) of unit rays from the origin."""
     ba = b - a
     oa = -a
     baba = ba @ ba
-    bard = rays @ ba
+    bard = _dot(rays, ba)
     baoa = oa @ ba
-    rdoa = rays @ oa
+    rdoa = _dot(rays, oa)
     oaoa = oa @ oa
     qa = baba - bard * bard
     qb = baba * rdoa - baoa * bard
@@ -122,13 +127,13 @@ def _capsule_hits(rays: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> t
     y = baoa + tb * bard
     t = np.where(ok & (y > 0) & (y < baba), tb, np.inf)
     for c in (a, b):  # end caps (spheres) where the body was missed
-        bc = rays @ c
+        bc = _dot(rays, c)
         hc = bc * bc - (c @ c - r * r)
         tc = bc - np.sqrt(np.maximum(hc, 0))
         t = np.where((hc >= 0) & (tc > 0) & (tc < t), tc, t)
     t[t <= 1e-3] = np.inf
     p = rays * np.where(np.isfinite(t), t, 0.0)[:, None]
-    s = np.clip(((p - a) @ ba) / max(baba, 1e-12), 0.0, 1.0)
+    s = np.clip(_dot(p - a, ba) / max(baba, 1e-12), 0.0, 1.0)
     n = p - (a + s[:, None] * ba)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     return t, n
@@ -187,7 +192,7 @@ def raycast_hands(
     color = np.zeros((height, width, 3))
     if mask.any():
         n = normal[mask]
-        lam = np.clip(n @ _LIGHT, 0.0, 1.0)
+        lam = np.clip(_dot(n, _LIGHT), 0.0, 1.0)
         rim = np.clip(-(n * rays[mask]).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
         shade = 0.30 + 0.60 * lam + 0.25 * rim
         colors = np.array(palette, float)
