@@ -29,10 +29,11 @@ from schemas.records import Primitive
 from schemas.sources import Origin
 
 WIDTH, HEIGHT = 640, 360  # declared small stand-in for 1920x1080, with a consistent K
-# (sequence, catalog task for the scene, action schema, hand layout, padded objpose, no-fit frames)
+# (sequence, catalog task for the scene, action schema, hand layout, padded objpose, how many
+# frames of the drawn right hand get no fit)
 _SEQUENCES = [
-    ("ZY20210800001/H1/C5/N01/S10/s01/T2", "pour water", "v1", 0, False, (3, 4, 5)),
-    ("ZY20210800002/H2/C2/N03/S20/s02/T1", "make coffee", "v2", 1, True, ()),
+    ("ZY20210800001/H1/C5/N01/S10/s01/T2", "pour water", "v1", 0, False, 3),
+    ("ZY20210800002/H2/C2/N03/S20/s02/T1", "make coffee", "v2", 1, True, 0),
 ]
 # The one task text the shared docs quote from task_definitions.csv; C2/T1 is left out on purpose
 # (the reader then names the task by category and task id).
@@ -101,7 +102,7 @@ def _write_sequence(
     schema: str,
     layout: int,
     padded: bool,
-    no_fit: tuple[int, ...],
+    no_fit: int,
     seed: int,
     duration_s: float,
     fps: float,
@@ -137,8 +138,9 @@ def _write_sequence(
     pose_frames = {}
     for side in ("right", "left"):
         has = drawn[side].copy()
-        if side == "right":
-            has[list(no_fit)] = False
+        if side == "right" and no_fit:
+            shown = np.flatnonzero(has)
+            has[shown[len(shown) // 3 : len(shown) // 3 + no_fit]] = False
         pose_frames[side] = has
         if not has.any():
             continue
