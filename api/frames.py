@@ -3,7 +3,7 @@
 The warehouse keeps hand_frames as Parquet with big row groups (16,384 rows, ~10 MB of nested
 lists): decoding one costs ~50-130 ms here, far over a clip's budget. So per source we keep a
 serving copy, <data-dir>/api/frames/<source>-<fingerprint>.arrow: an Arrow IPC file of small
-LZ4-compressed record batches (FRAME_BATCH_ROWS rows), sorted by (recording_id, frame_index),
+LZ4-compressed record batches (at most FRAME_BATCH_ROWS rows), sorted by (recording_id, frame_index),
 memory-mapped, plus each recording's row range. A clip then decodes one or two small batches.
 The copy is rebuilt only for sources whose Parquet files changed; the warehouse is only read.
 """
@@ -28,7 +28,7 @@ from schemas.tables import HAND_FRAMES
 FRAME_COLUMNS = ["frame_index", "t_s", "left_joints", "right_joints", "left_visible", "right_visible"]
 FRAME_SCHEMA = pa.schema([HAND_FRAMES.field(c) for c in FRAME_COLUMNS])
 FRAME_BATCH_ROWS = 1024
-_CACHE_FORMAT = 1
+_CACHE_FORMAT = 2
 
 
 def frames_dir(data_dir: str | Path) -> Path:
@@ -67,14 +67,16 @@ def _is_sorted(files: list[Path]) -> bool:
 
 
 def _batches(files: list[Path]):
+    """Batches of at most FRAME_BATCH_ROWS rows, fresh arrays (no slices), in sorted order."""
     cols = ["recording_id", *FRAME_COLUMNS]
     if _is_sorted(files):  # the warehouse's promise: stream it with bounded memory
         for f in files:
-            yield from pq.ParquetFile(f).iter_batches(batch_size=FRAME_BATCH_ROWS * 8, columns=cols)
+            yield from pq.ParquetFile(f).iter_batches(batch_size=FRAME_BATCH_ROWS, columns=cols)
         return
     table = pa.concat_tables(pq.read_table(f, columns=cols) for f in files)  # not sorted: sort it all
-    order = [("recording_id", "ascending"), ("frame_index", "ascending")]
-    yield from table.sort_by(order).to_batches(FRAME_BATCH_ROWS * 8)
+    order = pc.sort_indices(table, [("recording_id", "ascending"), ("frame_index", "ascending")])
+    for k in range(0, table.num_rows, FRAME_BATCH_ROWS):
+        yield from table.take(order[k : k + FRAME_BATCH_ROWS]).combine_chunks().to_batches()
 
 
 def build_frame_cache(data_dir: str | Path, source: str) -> Path:
@@ -89,7 +91,6 @@ def build_frame_cache(data_dir: str | Path, source: str) -> Path:
     rids: list[str] = []
     starts: list[int] = []
     row = 0
-    carry: pa.Table | None = None
     try:
         opts = pa.ipc.IpcWriteOptions(compression="lz4")
         with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, FRAME_SCHEMA, options=opts) as w:
@@ -102,18 +103,8 @@ def build_frame_cache(data_dir: str | Path, source: str) -> Path:
                         rids.append(str(ids[i]))
                         starts.append(row + i)
                 row += batch.num_rows
-                t = pa.Table.from_batches(
-                    [pa.RecordBatch.from_arrays(batch.columns[1:], schema=FRAME_SCHEMA)]
-                )
-                t = t if carry is None else pa.concat_tables([carry, t])
-                whole = (t.num_rows // FRAME_BATCH_ROWS) * FRAME_BATCH_ROWS
-                # Every batch but the last has exactly FRAME_BATCH_ROWS rows: batch k = rows k*N...
-                for b in t.slice(0, whole).combine_chunks().to_batches(FRAME_BATCH_ROWS):
-                    w.write_batch(b)
-                carry = t.slice(whole)
-            if carry is not None and carry.num_rows:
-                for b in carry.combine_chunks().to_batches(FRAME_BATCH_ROWS):
-                    w.write_batch(b)
+                frames = pa.Table.from_batches([batch]).select(FRAME_COLUMNS).cast(FRAME_SCHEMA)
+                w.write_table(frames)
         rows = pa.table(
             {
                 "recording_id": pa.array(rids, pa.string()),
@@ -139,6 +130,7 @@ def build_frame_cache(data_dir: str | Path, source: str) -> Path:
 @dataclass
 class _SourceFrames:
     reader: pa.ipc.RecordBatchFileReader
+    batch_start: np.ndarray  # first row of each record batch
     rids: list[str]
     row_start: np.ndarray
     row_end: np.ndarray
@@ -156,8 +148,11 @@ class FrameStore:
         for source in sources_with_frames(data_dir):
             path = build_frame_cache(data_dir, source)
             rows = pq.read_table(path.with_suffix(".rows.parquet"))
+            reader = pa.ipc.open_file(pa.memory_map(str(path)))
+            sizes = [reader.get_batch(i).num_rows for i in range(reader.num_record_batches)]
             self._sources[source] = _SourceFrames(
-                pa.ipc.open_file(pa.memory_map(str(path))),
+                reader,
+                np.cumsum([0, *sizes])[:-1],
                 rows["recording_id"].to_pylist(),
                 rows["row_start"].to_numpy(),
                 rows["row_end"].to_numpy(),
@@ -172,12 +167,15 @@ class FrameStore:
         if i == len(sf.rids) or sf.rids[i] != recording_id:
             return FRAME_SCHEMA.empty_table()
         a, b = int(sf.row_start[i]), int(sf.row_end[i])
-        first, last = a // FRAME_BATCH_ROWS, (b - 1) // FRAME_BATCH_ROWS
-        batches = [sf.reader.get_batch(k) for k in range(first, last + 1)]
-        t = pa.Table.from_batches(batches, schema=FRAME_SCHEMA).slice(a - first * FRAME_BATCH_ROWS, b - a)
-        ts = t.column("t_s")
-        mask = pc.and_(pc.greater_equal(ts, t_start), pc.less_equal(ts, t_end))
-        return t.filter(mask)
+        first, last = np.searchsorted(sf.batch_start, [a, b - 1], side="right") - 1
+        batches = [sf.reader.get_batch(int(k)) for k in range(first, last + 1)]
+        t = pa.Table.from_batches(batches, schema=FRAME_SCHEMA).slice(a - int(sf.batch_start[first]), b - a)
+        # Frames are in time order: the span is a slice. (No filter/take here: pyarrow 26 returns
+        # garbage for filter/take on a *sliced* nested fixed-size list.)
+        ts = t.column("t_s").to_numpy()
+        i0 = int(np.searchsorted(ts, t_start, side="left"))
+        i1 = int(np.searchsorted(ts, t_end, side="right"))
+        return t.slice(i0, max(0, i1 - i0))
 
 
 def fixed_to_numpy(col: pa.ChunkedArray | pa.Array, shape: tuple[int, ...], dtype) -> np.ndarray:

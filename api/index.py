@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import bisect
+import functools
 import hashlib
 import json
 import logging
@@ -39,7 +40,7 @@ from openego_assets.licenses import LICENSES
 from schemas.records import LicenseInfo
 from schemas.sources import ACTORS, SOURCE_IDS
 
-INDEX_FORMAT = 4
+INDEX_FORMAT = 5
 log = logging.getLogger("openego.api.index")
 BM25_K1 = 1.2
 BM25_B = 0.75
@@ -239,7 +240,7 @@ def _export_serving_arrays(con: duckdb.DuckDBPyConnection, out: Path) -> None:
     np.save(out / "src.npy", np.asarray(codes["src"], np.int8))
     np.save(out / "task.npy", np.asarray(codes["task"], np.int32))
     np.save(out / "act.npy", np.asarray(codes["act"], np.int8))
-    post = con.execute("SELECT termid, seq, w FROM postings ORDER BY termid, w DESC, seq").fetchnumpy()
+    post = con.execute("SELECT termid, seq, w FROM postings ORDER BY termid, seq").fetchnumpy()
     termid = np.asarray(post["termid"], np.int64)
     n_terms = int(con.execute("SELECT coalesce(max(termid), -1) + 1 FROM fts_main_texts.dict").fetchone()[0])
     np.save(out / "post_offsets.npy", np.searchsorted(termid, np.arange(n_terms + 1)).astype(np.int64))
@@ -333,7 +334,9 @@ class ClipIndex:
             np.asarray(runs[k]).astype(np.int64) for k in ("src", "task", "act", "lo", "hi")
         )
         self.num_clips = int(self._run_hi.max()) if len(self._run_hi) else 0
-        self._clips = pa.ipc.open_file(pa.memory_map(str(self.path / "clips.arrow"))).read_all()
+        clips = pa.ipc.open_file(pa.memory_map(str(self.path / "clips.arrow")))
+        self._batches = [clips.get_batch(i) for i in range(clips.num_record_batches)]  # zero-copy views
+        self._batch_start = np.cumsum([0] + [b.num_rows for b in self._batches])[:-1]
         ids = pa.ipc.open_file(pa.memory_map(str(self.path / "clip_ids.arrow"))).read_all()
         self._ids = _SortedStrings(ids["clip_id"])
         self._id_seq = ids["seq"]
@@ -362,12 +365,17 @@ class ClipIndex:
     def term_ids(self, text: str) -> list[int]:
         """The index's term ids of the query's words, tokenized and stemmed by the fts extension."""
         text = "".join(ch if ch.isprintable() else " " for ch in text)
-        stems = (
+        stems = self._stems(text)
+        return sorted({self._terms[t] for t in stems if t in self._terms})
+
+    @functools.lru_cache(maxsize=4096)  # noqa: B019 (one index per server; bounded)
+    def _stems(self, text: str) -> tuple[str, ...]:
+        rows = (
             self._cur()
             .execute("SELECT DISTINCT stem(unnest(fts_main_texts.tokenize(?)), 'porter')", [text])
             .fetchall()
         )
-        return sorted({self._terms[t] for (t,) in stems if t in self._terms})
+        return tuple(t for (t,) in rows)
 
     # --- filters -------------------------------------------------------------------------
 
@@ -396,7 +404,11 @@ class ClipIndex:
     def _rows_by_seq(self, seqs: Sequence[int], scores: Sequence[int] | None = None) -> list[ClipRow]:
         if not len(seqs):
             return []
-        rows = self._clips.take(pa.array(np.asarray(seqs, np.int64))).to_pylist()
+        seqs = np.asarray(seqs, np.int64)
+        which = np.searchsorted(self._batch_start, seqs, side="right") - 1
+        rows = []
+        for seq, b in zip(seqs.tolist(), which.tolist(), strict=True):
+            rows += self._batches[b].slice(seq - int(self._batch_start[b]), 1).to_pylist()
         if scores is None:
             return [ClipRow(**r) for r in rows]
         return [ClipRow(**r, score_units=int(w)) for r, w in zip(rows, scores, strict=True)]
@@ -438,17 +450,33 @@ class ClipIndex:
         ok = self._accepts(flt, seqs)
         seqs, w = seqs[ok], w[ok]
         if len(parts) > 1:  # a clip may match several terms: sum its weights (exact, in integers)
-            seqs, inv = np.unique(seqs, return_inverse=True)
-            w = np.bincount(inv, weights=w, minlength=len(seqs)).astype(np.int64)
+            # Each term's postings are sorted by seq, so this stable sort only merges sorted runs.
+            order = np.argsort(seqs, kind="stable")
+            seqs, w = seqs[order], w[order]
+            first = np.flatnonzero(np.concatenate(([True], seqs[1:] != seqs[:-1])))
+            seqs, w = seqs[first], np.add.reduceat(w, first) if len(first) else w[:0]
         return seqs, w
 
-    def search_clips(
-        self, terms: Sequence[int], flt: ClipFilter, after: tuple[int, int] | None, limit: int
-    ) -> list[ClipRow]:
-        """Top clips by BM25 over `terms`, then by seq; `after` = (score units, seq) of the last seen."""
-        if flt.empty or not terms:
-            return []
-        seqs, w = self._matches(terms, flt)
+    def search(
+        self,
+        terms: Sequence[int],
+        shown: ClipFilter,
+        hidden: ClipFilter,
+        after: tuple[int, int] | None,
+        limit: int,
+    ) -> tuple[list[ClipRow], int]:
+        """One page of the top clips by BM25 over `terms` (then by seq) that `shown` admits, and how
+        many matches `hidden` (same task/actor, other sources) holds back. One pass over the
+        postings for both. `after` = (score units, seq) of the last clip already seen."""
+        if not terms or (shown.empty and hidden.empty):
+            return [], 0
+        union = ClipFilter([*shown.sources, *hidden.sources], shown.task_ids, shown.actor)
+        seqs, w = self._matches(terms, union)
+        src_shown = np.zeros(len(SOURCE_IDS), bool)
+        src_shown[[SOURCE_IDS.index(x) for x in shown.sources]] = True
+        vis = src_shown[self._src[seqs]]
+        withheld = int(len(vis) - vis.sum())
+        seqs, w = seqs[vis], w[vis]
         # One int64 key orders by (score desc, seq asc): scores < 2^31, seq < 2^31.
         key = (np.int64(2**31) - w) * np.int64(2**31) + seqs
         if after is not None:
@@ -456,14 +484,7 @@ class ClipIndex:
         if len(key) > limit:
             key = np.partition(key, limit - 1)[:limit]
         key = np.sort(key)
-        top_seq = key % 2**31
-        top_w = 2**31 - key // 2**31
-        return self._rows_by_seq(top_seq, top_w)
-
-    def count_search(self, terms: Sequence[int], flt: ClipFilter) -> int:
-        if flt.empty or not terms:
-            return 0
-        return len(self._matches(terms, flt)[0])
+        return self._rows_by_seq(key % 2**31, 2**31 - key // 2**31), withheld
 
     def clip(self, clip_id: str) -> ClipRow | None:
         i = bisect.bisect_left(self._ids, clip_id)

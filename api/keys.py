@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import secrets
 import sqlite3
+import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -85,7 +86,9 @@ class KeyStore:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._local = threading.local()
         with self._connect() as con:
+            con.execute("PRAGMA journal_mode=WAL")
             con.executescript(_SCHEMA)
 
     @classmethod
@@ -96,7 +99,6 @@ class KeyStore:
     def _connect(self) -> Iterator[sqlite3.Connection]:
         con = sqlite3.connect(self.path, timeout=10.0)
         try:
-            con.execute("PRAGMA journal_mode=WAL")
             with con:
                 yield con
         finally:
@@ -162,12 +164,16 @@ class KeyStore:
         """The live (not revoked) key whose hash matches, else None."""
         if not key.startswith(KEY_PREFIX) or len(key) > 200:
             return None
-        with self._connect() as con:
-            row = con.execute(
-                f"SELECT {self._COLS} FROM api_keys WHERE key_hash = ? AND revoked_at IS NULL",
-                (hash_key(key),),
-            ).fetchone()
-            return None if row is None else self._load(con, row)
+        # Hot path: one long-lived read connection per thread; each SELECT sees the latest commit,
+        # so a revocation by `openego keys revoke` applies to the very next request.
+        con = getattr(self._local, "con", None)
+        if con is None:
+            con = self._local.con = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+        row = con.execute(
+            f"SELECT {self._COLS} FROM api_keys WHERE key_hash = ? AND revoked_at IS NULL",
+            (hash_key(key),),
+        ).fetchone()
+        return None if row is None else self._load(con, row)
 
     def list(self) -> list[ApiKey]:
         with self._connect() as con:

@@ -115,8 +115,7 @@ def run_clip_query(index: ClipIndex, access: Access, q: ClipQuery, *, max_limit:
         if q.cursor is not None:
             seq, w = _decode_cursor(q.cursor, fp, True)
             after = (w, seq)
-        rows = index.search_clips(terms, shown, after, q.limit + 1)
-        withheld = index.count_search(terms, hidden)
+        rows, withheld = index.search(terms, shown, hidden, after, q.limit + 1)
     else:
         after_seq = _decode_cursor(q.cursor, fp, False)[0] if q.cursor is not None else None
         rows = index.list_clips(shown, after_seq, q.limit + 1)
