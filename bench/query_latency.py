@@ -581,7 +581,7 @@ def main() -> None:
 
         # Bounded load: many clients on loopback with the query mix.
         mix = []
-        for kind, (key, plist) in kinds.items():
+        for key, plist in kinds.values():
             if key == key_all:
                 mix += [f"/v1/clips?{urllib.parse.urlencode({**p, 'limit': 50})}" for p in plist[:3]]
         mix += [f"/v1/clips/{c}/joints?format=arrow" for c in clip_ids[:5]]
