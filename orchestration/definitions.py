@@ -8,6 +8,13 @@ from dagster import AssetSelection, Definitions, define_asset_job
 
 from orchestration.assets.ingestion import INGESTION_ASSETS
 from orchestration.resources import ENV_CONFIG, ENV_DATA_DIR, OpenEgoResource
+from orchestration.training_assets import (
+    TRAINING_ASSETS,
+    TRAINING_CHECKS,
+    TRAINING_JOBS,
+    TRAINING_SCHEDULES,
+    TRAINING_SENSORS,
+)
 
 ingest_job = define_asset_job(
     "ingest_sources",
@@ -22,4 +29,11 @@ resources = {
     )
 }
 
-defs = Definitions(assets=[*INGESTION_ASSETS], jobs=[ingest_job], resources=resources)
+defs = Definitions(
+    assets=[*INGESTION_ASSETS, *TRAINING_ASSETS],
+    asset_checks=[*TRAINING_CHECKS],
+    jobs=[ingest_job, *TRAINING_JOBS],
+    schedules=[*TRAINING_SCHEDULES],
+    sensors=[*TRAINING_SENSORS],
+    resources=resources,
+)
