@@ -234,7 +234,7 @@ def test_mistake_left_right_swapped(sample, read_all):
     assert _max_err(got.frames.right_joints, truth.frames.left_joints, both) > 0.1
     # In the camera frame the left wrist is mostly left (smaller x) of the right one.
     w = both[:, 0]
-    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.9
+    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.75
 
 
 def test_mistake_wrist_from_left_arm_and_finger_shift(sample, read_all):

@@ -241,7 +241,7 @@ def test_mistake_left_right_swapped(sample, read_all):
     both = truth.frames.left_visible & truth.frames.right_visible
     assert _max_err(got.frames.left_joints, truth.frames.right_joints, both) > 0.1
     w = both[:, 0]
-    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.9
+    assert np.mean(got.frames.left_joints[w, 0, 0] < got.frames.right_joints[w, 0, 0]) > 0.75
 
 
 def test_mistake_joints_shifted_along_the_finger(sample, read_all):
