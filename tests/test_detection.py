@@ -104,3 +104,70 @@ def test_chirality_and_duplicates():
     twin = Detection(left.landmarks + 0.005, "Left", 0.5)  # MediaPipe reporting one hand twice
     merged = assign_sides([left, twin], "as_reported")
     assert merged.right is left.landmarks and merged.left is None
+
+
+# --- the real HandLandmarker -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def model():
+    from openego_assets.detection.model import ensure_model
+
+    return ensure_model()  # builds it from the mediapipe 0.10.21 wheel on first use
+
+
+def test_real_detector_handedness_against_mirrored_input(model):
+    from openego_assets.detection.landmarker import HandLandmarkDetector
+    from openego_assets.samples.motion import generate_recording
+    from openego_assets.samples.render import render_frame
+
+    label_flips = 0
+    for seed in (0, 2, 3):
+        truth = generate_recording("captaincook4d", "x", seed=seed, duration_s=0.2, fps=10, width=640, height=360,
+                                   occlusions=False, camera_motion=False)  # fmt: skip
+        img = render_frame(truth.extras["K"], 640, 360, None, truth.extras["right_joints_full"][0], {})
+        with HandLandmarkDetector(model) as det:
+            (orig,) = det.detect(img, 0.0)
+        with HandLandmarkDetector(model) as det:
+            (mirr,) = det.detect(np.ascontiguousarray(img[:, ::-1]), 0.0)
+        # Mirrored input gives mirrored landmarks, and the side flips.
+        np.testing.assert_allclose(mirr.landmarks[:, 0], 1.0 - orig.landmarks[:, 0], atol=0.03)
+        assert assign_sides([orig], "chirality").right is orig.landmarks
+        assert assign_sides([mirr], "chirality").left is mirr.landmarks
+        label_flips += orig.label != mirr.label
+    # MediaPipe's own label mostly flips too, but on drawn hands it is not reliable (shared docs).
+    assert label_flips >= 2
+
+
+def test_missing_model_is_a_clear_error(tmp_path):
+    from openego_assets.detection.landmarker import HandLandmarkDetector
+    from openego_assets.detection.model import ModelMissingError
+
+    with pytest.raises(ModelMissingError, match=r"python -m openego_assets.detection.model"):
+        HandLandmarkDetector(tmp_path / "hand_landmarker.task")
+
+
+def test_task_bundle_is_built_uncompressed_from_the_wheel(tmp_path, monkeypatch):
+    import zipfile
+
+    from openego_assets.detection import model as m
+
+    wheel = tmp_path / m.WHEEL_NAME
+    with zipfile.ZipFile(wheel, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for member in m.BUNDLE_MEMBERS:
+            z.writestr(member, b"tflite:" + member.encode() * 50)
+        z.writestr("mediapipe/other.py", b"x")
+    monkeypatch.setenv("OPENEGO_MODEL_DIR", str(tmp_path / "models"))
+    out = m.ensure_model(wheel)
+    assert out == tmp_path / "models" / "hand_landmarker.task"
+    with zipfile.ZipFile(out) as z:
+        assert sorted(z.namelist()) == ["hand_detector.tflite", "hand_landmarks_detector.tflite"]
+        assert all(i.compress_type == zipfile.ZIP_STORED for i in z.infolist())
+        assert z.read("hand_detector.tflite").startswith(b"tflite:mediapipe/modules/palm_detection")
+    mtime = out.stat().st_mtime_ns
+    assert m.ensure_model(wheel) == out and out.stat().st_mtime_ns == mtime  # idempotent
+    bad = tmp_path / "bad.whl"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("mediapipe/__init__.py", b"")
+    with pytest.raises(RuntimeError, match="wheel lacks"):
+        m.build_task_from_wheel(bad, tmp_path / "x.task")
