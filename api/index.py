@@ -337,13 +337,18 @@ class ClipIndex:
         clips = pa.ipc.open_file(pa.memory_map(str(self.path / "clips.arrow")))
         self._batches = [clips.get_batch(i) for i in range(clips.num_record_batches)]  # zero-copy views
         self._batch_start = np.cumsum([0] + [b.num_rows for b in self._batches])[:-1]
+        self._columns = [b.columns for b in self._batches]
         ids = pa.ipc.open_file(pa.memory_map(str(self.path / "clip_ids.arrow"))).read_all()
         self._ids = _SortedStrings(ids["clip_id"])
         self._id_seq = ids["seq"]
-        load = lambda name: np.load(self.path / name, mmap_mode="r")  # noqa: E731
-        self._src, self._task, self._act = load("src.npy"), load("task.npy"), load("act.npy")
+        # Codes in memory (6 bytes a clip); postings mapped, as plain ndarray views (memmap's
+        # subclass overhead costs more than the gathers themselves).
+        mapped = lambda name: np.asarray(np.load(self.path / name, mmap_mode="r"))  # noqa: E731
+        self._src, self._task, self._act = (
+            np.load(self.path / f) for f in ("src.npy", "task.npy", "act.npy")
+        )
         self._post_off = np.load(self.path / "post_offsets.npy")
-        self._post_seq, self._post_w = load("post_seq.npy"), load("post_w.npy")
+        self._post_seq, self._post_w = mapped("post_seq.npy"), mapped("post_w.npy")
         self._n_tasks = max(self.tasks.values(), default=-1) + 1
 
     def _cur(self) -> duckdb.DuckDBPyConnection:
@@ -406,9 +411,21 @@ class ClipIndex:
             return []
         seqs = np.asarray(seqs, np.int64)
         which = np.searchsorted(self._batch_start, seqs, side="right") - 1
-        rows = []
-        for seq, b in zip(seqs.tolist(), which.tolist(), strict=True):
-            rows += self._batches[b].slice(seq - int(self._batch_start[b]), 1).to_pylist()
+        # take() on a mapped batch (never on a slice: see frames.read) for rows that share a batch;
+        # scalar reads for scattered ones, where a take per batch would cost a kernel call per column.
+        by_seq: dict[int, dict] = {}
+        names = self._batches[0].schema.names if self._batches else []
+        batches, counts = np.unique(which, return_counts=True)
+        for b, n in zip(batches.tolist(), counts.tolist(), strict=True):
+            mine = seqs[which == b]
+            local = mine - int(self._batch_start[b])
+            if n >= 8:
+                got = self._batches[b].take(pa.array(local)).to_pylist()
+            else:
+                cols = self._columns[b]
+                got = [{k: c[j].as_py() for k, c in zip(names, cols, strict=True)} for j in local.tolist()]
+            by_seq.update(zip(mine.tolist(), got, strict=True))
+        rows = [by_seq[q] for q in seqs.tolist()]
         if scores is None:
             return [ClipRow(**r) for r in rows]
         return [ClipRow(**r, score_units=int(w)) for r, w in zip(rows, scores, strict=True)]
