@@ -30,7 +30,7 @@ from training.sample_warehouse import build_sample_warehouse
 from training.text import CachedEncoder, HashingEncoder, MiniLMEncoder
 
 TINY = dict(
-    d_model=32, num_heads=2, num_layers=1, image_size=32, patch_size=16, horizon=16, eval_horizons=[8, 16],
+    d_model=32, num_heads=2, num_layers=1, image_size=32, patch_size=16, horizon=8, eval_horizons=[8, 16],
     batch_size=16, text_encoder="hash", text_dim=32, warmup_steps=5, log_every=1000,
 )  # fmt: skip
 
@@ -39,7 +39,9 @@ TINY = dict(
 def wh(tmp_path_factory) -> Path:
     """6 recordings of 5 s at 30 fps over three sources; the first two with a 96x72 video."""
     d = tmp_path_factory.mktemp("wh")
-    build_sample_warehouse(d, num_recordings=6, duration_s=5.0, width=96, height=72, heldout_every=3, num_videos=2, seed=3)
+    build_sample_warehouse(
+        d, num_recordings=6, duration_s=5.0, width=96, height=72, heldout_every=3, num_videos=2, seed=3
+    )
     return d
 
 
@@ -214,8 +216,8 @@ def test_policy_shapes_and_starts_as_constant_position(state_tokens: str) -> Non
         state,
         torch.ones(4, 42, dtype=torch.bool),
     )
-    assert out.shape == (4, 16, 42, 3)
-    torch.testing.assert_close(out, state[:, -1:].expand(-1, 16, -1, -1))
+    assert out.shape == (4, 8, 42, 3)
+    torch.testing.assert_close(out, state[:, -1:].expand(-1, 8, -1, -1))
 
 
 def test_masked_mse_ignores_invisible_target_joints() -> None:
@@ -373,3 +375,41 @@ def test_cli_train_and_evaluate(wh: Path, tmp_path: Path) -> None:
     assert "baseline_constant_position" in res.output and model_id in res.output
     bad = runner.invoke(app, ["evaluate", "--data-dir", str(wh), "--model-id", "no-such-model"])
     assert bad.exit_code != 0 and "no such model" in str(bad.exception)
+
+
+def test_rollout_beyond_the_model_horizon_feeds_predictions_back(wh: Path) -> None:
+    from training.data import Batch
+    from training.evaluate import predict
+
+    cfg = TrainConfig(**{**TINY, "horizon": 4})
+    torch.manual_seed(1)
+    model = ViLTPolicy(cfg, 32, torch.zeros(42, 3), 0.1)
+    for p in model.head[-1].parameters():  # leave the constant-position start
+        torch.nn.init.normal_(p, std=0.05)
+    model.eval()
+    rng = np.random.default_rng(0)
+    state = rng.normal(0, 0.1, (2, cfg.state_history, 42, 3)).astype(np.float32)
+    batch = Batch(
+        image=np.zeros((2, 3, 32, 32), np.uint8), prompt_id=np.zeros(2, np.int64), state=state,
+        state_visible=np.ones((2, 42), bool), base=state[:, -1], previous=state[:, -2],
+        target=np.zeros((2, 10, 42, 3), np.float32), target_mask=np.ones((2, 10, 42), bool), recording=np.zeros(2, np.int64),
+    )  # fmt: skip
+    text = torch.zeros(1, 32)
+    out = predict(model, text, batch, torch.device("cpu"), horizon=10)
+    assert out.shape == (2, 10, 42, 3)
+    with torch.no_grad():
+        first = model(
+            torch.zeros(2, 3, 32, 32, dtype=torch.uint8),
+            text[[0, 0]],
+            torch.from_numpy(state),
+            torch.ones(2, 42, dtype=torch.bool),
+        )
+        hist = torch.cat([torch.from_numpy(state), first], 1)[:, -cfg.state_history :]
+        second = model(
+            torch.zeros(2, 3, 32, 32, dtype=torch.uint8),
+            text[[0, 0]],
+            hist,
+            torch.ones(2, 42, dtype=torch.bool),
+        )
+    np.testing.assert_allclose(out[:, :4], first.numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out[:, 4:8], second.numpy(), rtol=1e-5, atol=1e-6)

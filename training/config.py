@@ -39,8 +39,12 @@ class TrainConfig(BaseModel):
     num_layers: int = Field(default=2, ge=1)
     num_heads: int = Field(default=4, ge=1)
     dropout: float = Field(default=0.0, ge=0, lt=1)
+    modality_dropout: float = Field(default=0.0, ge=0, lt=1, description="p of blanking image/language")
+    step_scale_m: float = Field(default=0.004, gt=0, description="output scale of future step k: k * this")
+    max_step_scale_m: float = Field(default=0.1, gt=0, description="cap of the per-step output scale")
     use_image: bool = True
     use_language: bool = True
+    absolute_state: bool = Field(default=True, description="feed q_t itself, not only its recent motion")
     # Optimisation
     steps: int = Field(default=400, ge=1)
     batch_size: int = Field(default=64, ge=1)
@@ -66,10 +70,6 @@ class TrainConfig(BaseModel):
             )
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model {self.d_model} is not a multiple of num_heads {self.num_heads}")
-        if max(self.eval_horizons) > self.horizon:
-            raise ValueError(
-                f"eval_horizons {self.eval_horizons} exceed the predicted horizon {self.horizon}"
-            )
         if self.text_encoder == "minilm" and self.text_dim != 384:
             raise ValueError("the MiniLM encoder has text_dim 384")
         return self

@@ -64,14 +64,27 @@ def _metric_rows(model_id: str, horizon: int, pred, target, mask, sources: np.nd
     return rows
 
 
-def predict(model, text_table: torch.Tensor, batch, device: torch.device, amp: bool = True) -> np.ndarray:
+def predict(
+    model, text_table: torch.Tensor, batch, device: torch.device, horizon: int, amp: bool = True
+) -> np.ndarray:
+    """(B, horizon, 42, 3) predictions. Beyond the model's own horizon the policy is rolled out in
+    chunks: its predicted states become the next chunk's state history (same image and prompt)."""
     b = batch.to_torch(device)
+    text = text_table[b["prompt_id"]]
+    state, visible = b["state"], b["state_visible"]
+    chunks = []
+    done = 0
     with (
         torch.no_grad(),
         torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp and device.type == "cuda"),
     ):
-        out = model(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
-    return out.float().cpu().numpy()
+        while done < horizon:
+            out = model(b["image"], text, state, visible).float()
+            chunks.append(out)
+            done += out.shape[1]
+            state = torch.cat([state, out], dim=1)[:, -state.shape[1] :]
+            visible = torch.ones_like(visible)  # predicted states are complete
+    return torch.cat(chunks, dim=1)[:, :horizon].cpu().numpy()
 
 
 def evaluate(
@@ -89,8 +102,6 @@ def evaluate(
     model_id = model_id or Path(models_dir(data_dir) / "LATEST").read_text().strip()
     cfg = cfg.model_copy(update={"data_dir": str(data_dir)})
     horizons = sorted(horizons or cfg.eval_horizons)
-    if max(horizons) > cfg.horizon:
-        raise ValueError(f"horizons {horizons} exceed the model's horizon {cfg.horizon}")
     store = load_store(
         data_dir,
         fps=cfg.fps,
@@ -122,7 +133,7 @@ def evaluate(
     preds, targets, masks, currents, previous = [], [], [], [], []
     for a in range(0, len(starts), cfg.eval_batch_size):
         batch = gather(store, starts[a : a + cfg.eval_batch_size], max_h, cfg.state_history)
-        preds.append(predict(model, text_table, batch, dev, cfg.amp)[:, :max_h])
+        preds.append(predict(model, text_table, batch, dev, max_h, cfg.amp))
         targets.append(batch.target)
         masks.append(batch.target_mask)
         currents.append(batch.base)

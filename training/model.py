@@ -44,12 +44,19 @@ class ViLTPolicy(nn.Module):
         self.history = cfg.state_history
         self.use_image = cfg.use_image
         self.use_language = cfg.use_language
+        self.absolute_state = cfg.absolute_state
+        self.modality_dropout = cfg.modality_dropout
         self.per_hand = cfg.state_tokens == "hand"
         self.joints_per_token = NUM_JOINTS if self.per_hand else 1
         self.num_state_tokens = NUM_STATE_JOINTS // self.joints_per_token
         self.register_buffer("state_mean", state_mean.float().reshape(1, 1, NUM_STATE_JOINTS, 3))
         self.register_buffer("state_std", torch.tensor(float(state_std)))
-        self.out_scale = 0.05  # meters per unit of head output
+        # Meters per unit of head output, growing with the step: a near future step moves millimetres,
+        # a far one decimetres, so every output unit learns at a comparable relative rate under Adam.
+        steps = torch.arange(1, self.horizon + 1, dtype=torch.float32)
+        self.register_buffer(
+            "step_scale", (cfg.step_scale_m * steps).clamp_max(cfg.max_step_scale_m).reshape(1, -1, 1, 1)
+        )
         self.patches = PatchEncoder(cfg.image_size, cfg.patch_size, d)
         self.text_proj = nn.Sequential(nn.Linear(text_dim, d), nn.GELU(), nn.Linear(d, d))
         # Per joint: its H history positions relative to q_t, q_t normalized, and its visibility.
@@ -73,6 +80,14 @@ class ViLTPolicy(nn.Module):
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 
+    def _drop(self, x: torch.Tensor) -> torch.Tensor:
+        """Modality dropout: in training, blank a sample's image or language tokens with p, so the
+        policy cannot lean on them alone to memorize the few training recordings."""
+        if not self.training or self.modality_dropout <= 0:
+            return x
+        keep = torch.rand(x.shape[0], 1, 1, device=x.device) >= self.modality_dropout
+        return x * keep.to(x.dtype)
+
     def forward(
         self, image: torch.Tensor, text: torch.Tensor, state: torch.Tensor, state_visible: torch.Tensor
     ) -> torch.Tensor:
@@ -82,6 +97,8 @@ class ViLTPolicy(nn.Module):
         q_t = state[:, -1]  # (B, 42, 3)
         rel = (state - q_t[:, None]) / 0.02  # recent motion, ~unit scale
         absolute = (q_t - self.state_mean[:, 0]) / self.state_std
+        if not self.absolute_state:  # motion only: where the hands are comes from the image
+            absolute = torch.zeros_like(absolute)
         feats = torch.cat(
             [
                 rel.permute(0, 2, 1, 3).reshape(b, NUM_STATE_JOINTS, -1),
@@ -92,14 +109,14 @@ class ViLTPolicy(nn.Module):
         ).reshape(b, self.num_state_tokens, -1)
         tokens = [self.state_proj(feats) + self.state_embed + self.type_embed[2]]
         if self.use_language:
-            tokens.insert(0, self.text_proj(text.float())[:, None] + self.type_embed[1])
+            tokens.insert(0, self._drop(self.text_proj(text.float())[:, None]) + self.type_embed[1])
         if self.use_image:
-            tokens.insert(0, self.patches(image) + self.type_embed[0])
+            tokens.insert(0, self._drop(self.patches(image)) + self.type_embed[0])
         x = self.norm(self.encoder(torch.cat(tokens, dim=1)))
         out = self.head(x[:, -self.num_state_tokens :])  # (B, tokens, joints_per_token * T * 3)
         delta = out.reshape(b, self.num_state_tokens, self.joints_per_token, self.horizon, 3)
         delta = delta.reshape(b, NUM_STATE_JOINTS, self.horizon, 3).transpose(1, 2)
-        return q_t[:, None] + self.out_scale * delta.float()
+        return q_t[:, None] + self.step_scale * delta.float()
 
 
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,187 @@
+"""Benchmarks of the policy pipeline, each beside the baseline it is compared against, measured in
+the same run:
+
+- loader: windows/s gathered by training.data.gather (T=16, one core) vs a per-window Python loop;
+  target >= 20,000 windows/s so the loader never starves a GPU step;
+- train step: seconds per optimizer step of the default model on this machine's CPU (and on CUDA
+  when present) vs the time the loader needs for the same batch;
+- metrics: DTW pairs/s at T=64, vectorized vs the plain reference implementation.
+
+Prints a table and writes JSON (default bench/results/train.json).
+Usage: .venv/bin/python bench/train.py [--data-dir DIR] [--out FILE] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.config import TrainConfig
+from training.data import FrameStore, assign_split, gather, load_store
+from training.metrics import dtw, dtw_reference
+from training.model import ViLTPolicy, masked_mse
+from training.sample_warehouse import build_sample_warehouse
+
+
+def _timed(fn, repeat: int) -> float:
+    fn()  # warm-up
+    t = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - t) / repeat
+
+
+def loop_gather(store: FrameStore, starts: np.ndarray, horizon: int, history: int) -> tuple[np.ndarray, ...]:
+    """Baseline loader: one Python iteration per window, slicing and padding like a Dataset.__getitem__."""
+    imgs, states, targets, masks = [], [], [], []
+    for s in starts:
+        r = store.frame_rec[s]
+        a, e = store.rec_start[r], store.rec_start[r] + store.rec_len[r]
+        fut = np.arange(s + 1, s + 1 + horizon)
+        inside = fut < e
+        fut = np.minimum(fut, e - 1)
+        hist = np.maximum(np.arange(s - history + 1, s + 1), a)
+        imgs.append(store.images[s])
+        states.append(store.filled[hist])
+        targets.append(store.joints[fut])
+        masks.append(store.visible[fut] & inside[:, None])
+    return np.stack(imgs), np.stack(states), np.stack(targets), np.stack(masks)
+
+
+def bench_loader(store: FrameStore, train: np.ndarray, batch: int, repeat: int) -> dict:
+    starts_all = store.window_starts(train, min_future=1)
+    rng = np.random.default_rng(0)
+    batches = [rng.choice(starts_all, batch) for _ in range(8)]
+    i = iter(range(10**9))
+    vec = _timed(lambda: gather(store, batches[next(i) % 8], 16, 3), repeat)
+    loop = _timed(lambda: loop_gather(store, batches[next(i) % 8], 16, 3), max(2, repeat // 10))
+    return {
+        "batch": batch,
+        "horizon": 16,
+        "vectorized_windows_per_s": batch / vec,
+        "loop_windows_per_s": batch / loop,
+    }
+
+
+def bench_step(store: FrameStore, train: np.ndarray, device: str, repeat: int) -> dict:
+    cfg = TrainConfig(text_encoder="hash", device=device)
+    dev = torch.device(device)
+    model = ViLTPolicy(cfg, cfg.text_dim, torch.zeros(42, 3), 0.1).to(dev)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    text = torch.randn(len(store.prompts), cfg.text_dim, device=dev)
+    starts_all = store.window_starts(train, min_future=1)
+    rng = np.random.default_rng(0)
+    amp = device.startswith("cuda")
+
+    def load():
+        return gather(store, rng.choice(starts_all, cfg.batch_size), cfg.horizon, cfg.state_history)
+
+    def step():
+        b = load().to_torch(dev)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+            pred = model(b["image"], text[b["prompt_id"]], b["state"], b["state_visible"])
+        loss = masked_mse(pred.float(), b["target"], b["target_mask"])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        if amp:
+            torch.cuda.synchronize()
+
+    return {
+        "device": device,
+        "batch": cfg.batch_size,
+        "horizon": cfg.horizon,
+        "params": sum(p.numel() for p in model.parameters()),
+        "step_s": _timed(step, repeat),
+        "loader_batch_s": _timed(load, repeat * 4),
+    }
+
+
+def bench_dtw(n: int, t: int = 64) -> dict:
+    rng = np.random.default_rng(0)
+    target = rng.normal(0, 0.1, (n, t, 42, 3))
+    pred = target + rng.normal(0, 0.02, target.shape)
+    mask = rng.random((n, t, 42)) < 0.9
+    vec = _timed(lambda: dtw(pred, target, mask), 3)
+    m = max(1, n // 32)
+    ref = _timed(lambda: dtw_reference(pred[:m], target[:m], mask[:m]), 1)
+    return {"horizon": t, "vectorized_pairs_per_s": n / vec, "reference_pairs_per_s": m / ref}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-dir", help="an existing warehouse (default: build a sample one in a temp dir)")
+    ap.add_argument("--out", default="bench/results/train.json")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    args = ap.parse_args()
+    torch.set_num_threads(1)  # "one core": the loader and the CPU step are measured single-threaded
+    repeat = 5 if args.quick else 20
+    with tempfile.TemporaryDirectory() as tmp:
+        data_dir = args.data_dir
+        if data_dir is None:
+            data_dir = tmp
+            build_sample_warehouse(tmp, num_recordings=12, duration_s=12.0, num_videos=0)
+        store = load_store(data_dir, image_size=TrainConfig().image_size)
+        split = assign_split(store, data_dir)
+        store.set_fill(store.fill_value(split.train))
+        results = {
+            "machine": {
+                "cpu": platform.processor() or platform.machine(),
+                "cores": os.cpu_count(),
+                "torch": torch.__version__,
+            },
+            "data": {"recordings": len(store.recording_ids), "frames_15fps": store.num_frames},
+            "loader": bench_loader(store, split.train, 256, repeat * 5),
+            "train_step": [bench_step(store, split.train, "cpu", max(3, repeat // 4))],
+            "dtw": bench_dtw(64 if args.quick else 256),
+        }
+        if torch.cuda.is_available():
+            torch.set_num_threads(os.cpu_count() or 1)
+            results["train_step"].append(bench_step(store, split.train, "cuda", repeat))
+    ld, dt = results["loader"], results["dtw"]
+    rows = [
+        (
+            "loader windows/s (T=16, 1 core)",
+            f"{ld['vectorized_windows_per_s']:,.0f}",
+            f"{ld['loop_windows_per_s']:,.0f} (per-window loop)",
+            "target >= 20,000",
+        ),
+    ]
+    for s in results["train_step"]:
+        rows.append(
+            (
+                f"train step s ({s['device']}, B={s['batch']}, T={s['horizon']})",
+                f"{s['step_s']:.3f}",
+                f"{s['loader_batch_s']:.4f} (loader, same batch)",
+                f"{s['params']:,} params",
+            )
+        )
+    rows.append(
+        (
+            "DTW pairs/s (T=64)",
+            f"{dt['vectorized_pairs_per_s']:,.0f}",
+            f"{dt['reference_pairs_per_s']:,.1f} (plain reference)",
+            "",
+        )
+    )
+    width = max(len(r[0]) for r in rows)
+    print(f"{'measure':{width}s}  {'value':>12s}  {'baseline':>34s}  note")
+    for r in rows:
+        print(f"{r[0]:{width}s}  {r[1]:>12s}  {r[2]:>34s}  {r[3]}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
