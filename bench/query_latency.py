@@ -372,19 +372,27 @@ def naive_query(root: Path, params: dict, allowed: set[str], limit: int) -> tupl
 
 
 class RssSampler(threading.Thread):
+    """Peak RSS of the server, split into anonymous memory and mapped files (page cache of the
+    memory-mapped index, which the kernel can drop), from /proc/<pid>/status."""
+
     def __init__(self, pid: int):
         super().__init__(daemon=True)
         self.proc = psutil.Process(pid)
-        self.peak = 0
+        self.peak = {"rss": 0, "anon": 0, "file": 0}
         self.stop = False
 
     def run(self) -> None:
+        fields = {"VmRSS:": "rss", "RssAnon:": "anon", "RssFile:": "file"}
         while not self.stop:
             try:
-                rss = self.proc.memory_info().rss + sum(c.memory_info().rss for c in self.proc.children(True))
-            except psutil.Error:
+                text = Path(f"/proc/{self.proc.pid}/status").read_text()
+            except OSError:
                 return
-            self.peak = max(self.peak, rss)
+            for line in text.splitlines():
+                parts = line.split()
+                if parts and parts[0] in fields:
+                    key = fields[parts[0]]
+                    self.peak[key] = max(self.peak[key], int(parts[1]) * 1024)
             time.sleep(0.05)
 
 
@@ -591,7 +599,9 @@ def main() -> None:
         sampler.stop = True
         proc.terminate()
         proc.wait(timeout=30)
-    out["server_peak_rss_mb"] = round(sampler.peak / 2**20, 1)
+    out["server_peak_rss_mb"] = round(sampler.peak["rss"] / 2**20, 1)
+    out["server_peak_rss_anon_mb"] = round(sampler.peak["anon"] / 2**20, 1)
+    out["server_peak_rss_file_mb"] = round(sampler.peak["file"] / 2**20, 1)
     out["queries"] = results
 
     print(f"\n{'kind':26s} {'p50 ms':>9s} {'p99 ms':>9s} {'naive ms':>11s} {'x p99':>8s} {'results':>8s}")
@@ -604,7 +614,10 @@ def main() -> None:
         f"naive: {out['naive']['ms_per_demo']} ms/demo on {out['naive']['subset_demos']} demos, extrapolated linearly"
     )
     print(f"load: {out['load']}")
-    print(f"server peak RSS: {out['server_peak_rss_mb']} MB")
+    print(
+        f"server peak RSS: {out['server_peak_rss_mb']} MB (anonymous {out['server_peak_rss_anon_mb']} MB, "
+        f"mapped files {out['server_peak_rss_file_mb']} MB)"
+    )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")

@@ -5,6 +5,7 @@ import json
 from typing import Annotated, Literal
 
 import numpy as np
+import orjson
 import pyarrow as pa
 import pyarrow.parquet as pq
 from fastapi import APIRouter, Header, HTTPException, Query
@@ -36,41 +37,34 @@ def choose_format(fmt: str | None, accept: str | None) -> str:
 
 
 def _joints_json(clip: ClipRow, table: pa.Table) -> bytes:
-    """JSON with null for a joint that has no value (NaN is not JSON)."""
-    n = table.num_rows
-    lj = fixed_to_numpy(table["left_joints"], (NUM_JOINTS, 3), np.float32).astype(np.float64).round(6)
-    rj = fixed_to_numpy(table["right_joints"], (NUM_JOINTS, 3), np.float32).astype(np.float64).round(6)
-    lv = fixed_to_numpy(table["left_visible"], (NUM_JOINTS,), bool).tolist()
-    rv = fixed_to_numpy(table["right_visible"], (NUM_JOINTS,), bool).tolist()
+    """JSON with null for a joint that has no value (orjson writes NaN as null, never a number)."""
+    lj = fixed_to_numpy(table["left_joints"], (NUM_JOINTS, 3), np.float32)
+    rj = fixed_to_numpy(table["right_joints"], (NUM_JOINTS, 3), np.float32)
+    lv = fixed_to_numpy(table["left_visible"], (NUM_JOINTS,), bool)
+    rv = fixed_to_numpy(table["right_visible"], (NUM_JOINTS,), bool)
     fi = table["frame_index"].to_pylist()
     ts = table["t_s"].to_pylist()
-    ljl, rjl = lj.tolist(), rj.tolist()
     frames = [
         {
             "frame_index": fi[i],
             "t_s": ts[i],
-            "left_joints": ljl[i],
-            "right_joints": rjl[i],
+            "left_joints": lj[i],
+            "right_joints": rj[i],
             "left_visible": lv[i],
             "right_visible": rv[i],
         }
-        for i in range(n)
+        for i in range(table.num_rows)
     ]
-    # Only numbers and fixed keys are in `frames`, so replacing the non-JSON tokens is safe there.
-    body = json.dumps(frames, separators=(",", ":"))
-    body = body.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")
-    head = json.dumps(
-        {
-            "clip_id": clip.clip_id,
-            "recording_id": clip.recording_id,
-            "source": clip.source,
-            "t_start": clip.t_start,
-            "t_end": clip.t_end,
-            "joint_names": list(JOINT_NAMES),
-        },
-        separators=(",", ":"),
-    )
-    return (head[:-1] + ',"frames":' + body + "}").encode()
+    body = {
+        "clip_id": clip.clip_id,
+        "recording_id": clip.recording_id,
+        "source": clip.source,
+        "t_start": clip.t_start,
+        "t_end": clip.t_end,
+        "joint_names": list(JOINT_NAMES),
+        "frames": frames,
+    }
+    return orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _with_meta(clip: ClipRow, table: pa.Table) -> pa.Table:
