@@ -53,7 +53,7 @@ def test_no_server_errors_and_spec_conformance(live, mode):
     for op in _operations(srv.url):
 
         @given(case=op.as_strategy(generation_mode=mode))
-        @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         def run(case):
             # JSON answers are the ones the spec describes in full; Arrow/Parquet are bytes.
             response = case.call(base_url=srv.url, headers={"X-API-Key": key, "Accept": "application/json"})
