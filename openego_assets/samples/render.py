@@ -236,9 +236,38 @@ def render_frame(
     left: np.ndarray | None,
     right: np.ndarray | None,
     objects: dict[str, np.ndarray] | None = None,
+    style: str = "shaded",
 ) -> np.ndarray:
-    """One BGR frame: table, objects (name -> (3,) camera-frame position), then the hands."""
+    """One BGR frame: table, objects (name -> (3,) camera-frame position), then the hands.
+
+    style "shaded" ray-casts the hands (what the MediaPipe detector needs, ~10x slower);
+    "flat" draws them with OpenCV primitives (videos that only people and the policy look at).
+    """
+    if style == "flat":
+        return render_flat_frame(K, width, height, left, right, objects)
+    if style != "shaded":
+        raise ValueError(f"style must be 'shaded' or 'flat', got {style!r}")
     return render_rgbd(K, width, height, left, right, objects)[0]
+
+
+def render_flat_frame(
+    K: np.ndarray,
+    width: int,
+    height: int,
+    left: np.ndarray | None,
+    right: np.ndarray | None,
+    objects: dict[str, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Fast 2D drawing: table, objects, then the hands, the nearer hand last."""
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = TABLE
+    for name, pos in (objects or {}).items():
+        draw_object(img, name, pos, K)
+    hands = [(h, np.asarray(j)) for h, j in (("left", left), ("right", right)) if j is not None]
+    hands.sort(key=lambda hj: -float(np.nanmean(hj[1][:, 2])))
+    for h, j in hands:
+        draw_hand(img, j, K, SKIN[h])
+    return img
 
 
 def render_depth(
@@ -269,8 +298,11 @@ def write_video(path: str | Path, frames: list[np.ndarray] | np.ndarray, fps: fl
     return path
 
 
-def render_recording_video(truth, path: str | Path) -> Path:
-    """Render the whole ground-truth recording (motion.generate_recording output) to an MP4."""
+def render_recording_video(truth, path: str | Path, style: str = "flat") -> Path:
+    """Render the whole ground-truth recording (motion.generate_recording output) to an MP4.
+
+    Flat drawing by default: these videos feed people and the policy, not the hand detector.
+    """
     rec, ex = truth.recording, truth.extras
     K = np.asarray(ex["K"])
     frames = []
@@ -278,7 +310,7 @@ def render_recording_video(truth, path: str | Path) -> Path:
         objs = {nm: tr[i] for nm, tr in ex["objects"].items()}
         left = ex["left_joints_full"][i] if truth.frames.left_visible[i].any() else None
         right = ex["right_joints_full"][i] if truth.frames.right_visible[i].any() else None
-        frames.append(render_frame(K, rec.width, rec.height, left, right, objs))
+        frames.append(render_frame(K, rec.width, rec.height, left, right, objs, style=style))
     return write_video(path, frames, rec.fps)
 
 
