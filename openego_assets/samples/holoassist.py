@@ -308,7 +308,7 @@ def write_samples(
                 objs = {nm: tr[r] for nm, tr in truth.extras["objects"].items()}
                 left = truth.extras["left_joints_full"][r] if truth.frames.left_visible[r].any() else None
                 right = truth.extras["right_joints_full"][r] if truth.frames.right_visible[r].any() else None
-                frames.append(render_frame(K_video, width, height, left, right, objs))
+                frames.append(render_frame(K_video, width, height, left, right, objs, style="flat"))
             video = write_video(export / name, frames, FPS)
         else:
             width, height, K_video = WIDTH, HEIGHT, K
