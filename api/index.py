@@ -453,26 +453,74 @@ class ClipIndex:
 
     # --- text ----------------------------------------------------------------------------
 
+    def _intervals(self, flt: ClipFilter) -> tuple[np.ndarray, np.ndarray]:
+        """The filter's seq runs with adjacent ones merged: [lo, hi) intervals in seq order."""
+        if flt.empty:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        los, his = self._runs(flt)
+        if len(los) == 0:
+            return los, his
+        new = np.concatenate(([True], los[1:] != his[:-1]))  # a run not continuing the previous one
+        starts = np.flatnonzero(new)
+        ends = np.concatenate((starts[1:], [len(los)])) - 1
+        return los[starts], his[ends]
+
+    def _term_hits(self, t: int, los: np.ndarray, his: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(seq, weight) of term `t` inside the intervals. A term's postings are sorted by seq and
+        seq order is (source, task, actor) order, so a filter is a few binary searches, no scan."""
+        if not 0 <= t < len(self._post_off) - 1 or len(los) == 0:
+            return np.empty(0, np.int32), np.empty(0, np.int32)
+        o0, o1 = int(self._post_off[t]), int(self._post_off[t + 1])
+        arr = self._post_seq[o0:o1]
+        a = np.searchsorted(arr, los) + o0
+        b = np.searchsorted(arr, his) + o0
+        keep = b > a
+        a, b = a[keep].tolist(), b[keep].tolist()
+        if len(a) == 1:
+            return self._post_seq[a[0] : b[0]], self._post_w[a[0] : b[0]]
+        seqs = np.concatenate([self._post_seq[i:j] for i, j in zip(a, b, strict=True)] or [arr[:0]])
+        w = np.concatenate([self._post_w[i:j] for i, j in zip(a, b, strict=True)] or [self._post_w[:0]])
+        return seqs, w
+
     def _matches(self, terms: Sequence[int], flt: ClipFilter) -> tuple[np.ndarray, np.ndarray]:
         """(seq, score units) of the clips matching any term and the filter, one row per clip."""
-        parts = [
-            (int(self._post_off[t]), int(self._post_off[t + 1]))
-            for t in terms
-            if 0 <= t < len(self._post_off) - 1
-        ]
-        if not parts:
+        los, his = self._intervals(flt)
+        hits = [self._term_hits(t, los, his) for t in terms]
+        if not hits:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        seqs = np.concatenate([self._post_seq[a:b] for a, b in parts]).astype(np.int64)
-        w = np.concatenate([self._post_w[a:b] for a, b in parts]).astype(np.int64)
-        ok = self._accepts(flt, seqs)
-        seqs, w = seqs[ok], w[ok]
-        if len(parts) > 1:  # a clip may match several terms: sum its weights (exact, in integers)
-            # Each term's postings are sorted by seq, so this stable sort only merges sorted runs.
-            order = np.argsort(seqs, kind="stable")
-            seqs, w = seqs[order], w[order]
-            first = np.flatnonzero(np.concatenate(([True], seqs[1:] != seqs[:-1])))
-            seqs, w = seqs[first], np.add.reduceat(w, first) if len(first) else w[:0]
-        return seqs, w
+        if len(hits) == 1:
+            return hits[0][0].astype(np.int64), hits[0][1].astype(np.int64)
+        # A clip may match several terms: sum its weights, exactly, in integers. Pack (seq, w) in
+        # one int64 and sort: each term's part is already sorted, so the sort merges runs.
+        packed = np.concatenate([(s.astype(np.int64) << 32) | w.astype(np.int64) for s, w in hits])
+        packed.sort(kind="stable")
+        seqs = packed >> 32
+        first = np.flatnonzero(np.concatenate(([True], seqs[1:] != seqs[:-1])))
+        if len(first) == 0:
+            return seqs, seqs
+        return seqs[first], np.add.reduceat(packed & 0xFFFFFFFF, first)
+
+    def _count(self, terms: Sequence[int], flt: ClipFilter) -> int:
+        """How many clips match any term within the filter (no weights needed)."""
+        los, his = self._intervals(flt)
+        if len(terms) == 1:
+            t = terms[0]
+            if not 0 <= t < len(self._post_off) - 1:
+                return 0
+            arr = self._post_seq[int(self._post_off[t]) : int(self._post_off[t + 1])]
+            return int((np.searchsorted(arr, his) - np.searchsorted(arr, los)).sum())
+        # |T1 u T2 u ...| without merging: each term's clips not already in a bigger term's,
+        # found by binary search (the arrays are sorted), so no sort and no big temporary.
+        hits = sorted((self._term_hits(t, los, his)[0] for t in set(terms)), key=len, reverse=True)
+        total = 0
+        for i, arr in enumerate(hits):
+            new = np.ones(len(arr), bool)
+            for prev in hits[:i]:
+                if len(prev) and new.any():
+                    idx = np.minimum(np.searchsorted(prev, arr), len(prev) - 1)
+                    new &= prev[idx] != arr
+            total += int(new.sum())
+        return total
 
     def search(
         self,
@@ -483,17 +531,12 @@ class ClipIndex:
         limit: int,
     ) -> tuple[list[ClipRow], int]:
         """One page of the top clips by BM25 over `terms` (then by seq) that `shown` admits, and how
-        many matches `hidden` (same task/actor, other sources) holds back. One pass over the
-        postings for both. `after` = (score units, seq) of the last clip already seen."""
-        if not terms or (shown.empty and hidden.empty):
+        many matches `hidden` (same task/actor, other sources) holds back.
+        `after` = (score units, seq) of the last clip already seen."""
+        if not terms:
             return [], 0
-        union = ClipFilter([*shown.sources, *hidden.sources], shown.task_ids, shown.actor)
-        seqs, w = self._matches(terms, union)
-        src_shown = np.zeros(len(SOURCE_IDS), bool)
-        src_shown[[SOURCE_IDS.index(x) for x in shown.sources]] = True
-        vis = src_shown[self._src[seqs]]
-        withheld = int(len(vis) - vis.sum())
-        seqs, w = seqs[vis], w[vis]
+        withheld = self._count(terms, hidden) if not hidden.empty else 0
+        seqs, w = self._matches(terms, shown)
         # One int64 key orders by (score desc, seq asc): scores < 2^31, seq < 2^31.
         key = (np.int64(2**31) - w) * np.int64(2**31) + seqs
         if after is not None:

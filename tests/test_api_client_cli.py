@@ -129,3 +129,51 @@ def test_cli_keys_and_serve(wh, tmp_path):
         proc.wait(timeout=20)
     assert "revoked" in _cli("keys", "list", "--data-dir", str(data_dir)).stdout
     assert _cli("keys", "revoke", "--data-dir", str(data_dir), "nope").returncode != 0
+
+
+@pytest.mark.parametrize(
+    "text,task,actor,grants",
+    [
+        ("picks cups", None, None, ["hocap"]),
+        ("grasps the kettle bottle", None, "right_hand", ["egodex", "hoi4d"]),
+        ("pushes places lift", "coffee", None, ["captaincook4d", "hocap", "egodex"]),
+        ("book pen phone", None, "left_hand", list(LICENSES)),
+        ("tomato", "tomato", None, []),
+    ],
+)
+def test_search_sets_and_counts_match_brute_force(wh, text, task, actor, grants):
+    """Every match of the index (shown + withheld) equals a scan over all clips' own terms."""
+    from api.gating import access_for_grants
+    from api.index import ClipIndex, build_index
+    from api.query import ClipQuery, run_clip_query
+
+    data_dir, truth = wh
+    index = ClipIndex(build_index(data_dir))
+    want = set(index.term_ids(text))
+    shown, hidden = set(), 0
+    for rec in truth.values():
+        if task is not None and task not in (rec.recording.task or ""):
+            continue
+        for p in rec.primitives:
+            if actor is not None and p.actor != actor:
+                continue
+            if not want & set(index.term_ids(p.label + " " + " ".join(p.objects))):
+                continue
+            if rec.recording.source in grants:
+                shown.add(p.primitive_id)
+            else:
+                hidden += 1
+    access = access_for_grants(grants)
+    got, withheld, cursor = [], None, None
+    while True:
+        page = run_clip_query(
+            index, access, ClipQuery(text=text, task=task, actor=actor, limit=3, cursor=cursor)
+        )
+        got += page.items
+        withheld = page.withheld
+        if page.next_cursor is None:
+            break
+        cursor = page.next_cursor
+    assert {decode_clip_id(r.clip_id) for r in got} == shown and len(got) == len(shown)
+    assert withheld == hidden
+    assert [r.score_units for r in got] == sorted((r.score_units for r in got), reverse=True)
