@@ -46,8 +46,8 @@ GROUP = "training"
 class PolicyTrainingConfig(Config):
     """Run settings; anything else of TrainConfig goes in `overrides_json` (a JSON object)."""
 
-    steps: int = 400
-    batch_size: int = 64
+    steps: int = 300
+    batch_size: int = 32
     device: str = "cpu"
     text_encoder: str = "minilm"
     holdout_by: str = "recording"

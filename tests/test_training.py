@@ -247,7 +247,7 @@ def test_baselines() -> None:
 def trained(wh: Path):
     from training.train import train
 
-    cfg = TrainConfig(data_dir=str(wh), steps=60, lr=3e-3, seed=0, **TINY)
+    cfg = TrainConfig(data_dir=str(wh), steps=40, lr=3e-3, seed=0, **TINY)
     return train(cfg)
 
 
@@ -260,7 +260,7 @@ def test_training_writes_a_complete_atomic_artifact(trained, wh: Path) -> None:
     assert (wh / "models" / "LATEST").read_text().strip() == trained.model_id
     assert not [p for p in (wh / "models").iterdir() if p.name.startswith(".tmp")]
     cfg = TrainConfig.model_validate_json((d / "config.json").read_text())
-    assert cfg.steps == 60 and cfg.seed == 0
+    assert cfg.steps == 40 and cfg.seed == 0
     snap = json.loads((d / "data_snapshot.json").read_text())
     assert snap["row_counts"]["recordings"] == 6 and snap["row_counts"]["hand_frames"] == 6 * 150
     assert len(snap["split_hash"]) == 16 and len(snap["heldout_recordings"]) == 2
@@ -271,7 +271,7 @@ def test_training_writes_a_complete_atomic_artifact(trained, wh: Path) -> None:
 
 def test_training_loss_is_finite_and_decreases(trained) -> None:
     losses = np.asarray(trained.losses)
-    assert np.isfinite(losses).all() and len(losses) == 60
+    assert np.isfinite(losses).all() and len(losses) == 40
     assert losses[-10:].mean() < losses[:10].mean()
 
 

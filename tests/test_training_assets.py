@@ -50,7 +50,7 @@ UPSTREAM = [
 ]
 
 
-def _run_config(steps: int = 40) -> dict:
+def _run_config(steps: int = 25) -> dict:
     train = {"steps": steps, "batch_size": 16, "text_encoder": "hash", "overrides_json": json.dumps(TINY)}
     return {"ops": {"policy_model": {"config": train}}}
 

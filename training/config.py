@@ -21,7 +21,9 @@ class TrainConfig(BaseModel):
     max_gap_s: float = Field(
         default=0.1, gt=0, description="interpolate only between source frames at most this far apart"
     )
-    horizon: int = Field(default=64, ge=1, description="predicted future steps q_{t+1..t+T}")
+    horizon: int = Field(
+        default=16, ge=1, description="predicted future steps q_{t+1..t+T}; longer ones are rolled out"
+    )
     state_history: int = Field(
         default=3, ge=1, description="states q_{t-h+1..t} fed to the policy (1 = the paper's q_t only)"
     )
@@ -35,7 +37,7 @@ class TrainConfig(BaseModel):
     state_tokens: Literal["joint", "hand"] = Field(
         default="hand", description="one state token per hand (fast) or per joint"
     )
-    d_model: int = Field(default=128, ge=16)
+    d_model: int = Field(default=64, ge=16)
     num_layers: int = Field(default=2, ge=1)
     num_heads: int = Field(default=4, ge=1)
     dropout: float = Field(default=0.0, ge=0, lt=1)
@@ -46,8 +48,8 @@ class TrainConfig(BaseModel):
     use_language: bool = True
     absolute_state: bool = Field(default=True, description="feed q_t itself, not only its recent motion")
     # Optimisation
-    steps: int = Field(default=400, ge=1)
-    batch_size: int = Field(default=64, ge=1)
+    steps: int = Field(default=300, ge=1)
+    batch_size: int = Field(default=32, ge=1)
     lr: float = Field(default=1e-3, gt=0)
     weight_decay: float = Field(default=0.01, ge=0)
     warmup_steps: int = Field(default=20, ge=0)
@@ -55,7 +57,10 @@ class TrainConfig(BaseModel):
     seed: int = 0
     device: str = Field(default="cpu", description="cpu, cuda, cuda:N or auto")
     amp: bool = Field(default=True, description="bfloat16 autocast on CUDA (ignored on the CPU)")
-    num_threads: int | None = Field(default=None, description="torch CPU threads (None: torch default)")
+    num_threads: int | None = Field(
+        default=1,
+        description="torch CPU threads; 1 because the small model gains little and a shared CPU thrashes",
+    )
     log_every: int = Field(default=25, ge=1)
     # Evaluation
     eval_horizons: list[int] = Field(default_factory=lambda: list(EVAL_HORIZONS))

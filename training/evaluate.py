@@ -101,6 +101,8 @@ def evaluate(
     model, cfg, snap = load_policy(data_dir, model_id, device=str(dev))
     model_id = model_id or Path(models_dir(data_dir) / "LATEST").read_text().strip()
     cfg = cfg.model_copy(update={"data_dir": str(data_dir)})
+    if cfg.num_threads and dev.type == "cpu":
+        torch.set_num_threads(cfg.num_threads)
     horizons = sorted(horizons or cfg.eval_horizons)
     store = load_store(
         data_dir,

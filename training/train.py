@@ -135,7 +135,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
             torch.cuda.set_device(device)
     else:
         device = resolve_device(cfg.device)
-    if cfg.num_threads:
+    if cfg.num_threads and device.type == "cpu":
         torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 1000 * rank)
