@@ -8,7 +8,6 @@ same ray cast gives an exact depth map of the hand surface, registered to the im
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import cv2
@@ -109,94 +108,99 @@ def _dot(points: np.ndarray, v: np.ndarray) -> np.ndarray:
     return points[:, 0] * v[0] + points[:, 1] * v[1] + points[:, 2] * v[2]
 
 
-def _capsule_hits(rays: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hit distance t (P,) (inf if none) and unit normal (P, 3) of unit rays from the origin."""
+def _capsule_depth(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> np.ndarray:
+    """z-depth (len(y), len(x)) where rays d = (x, y, 1) first hit capsule a-b (inf where missed).
+
+    Rays are not normalized, so the ray parameter is the z-depth itself.
+    """
+    xx, yy = x[None, :], y[:, None]
     ba = b - a
     oa = -a
-    baba = ba @ ba
-    bard = _dot(rays, ba)
-    baoa = oa @ ba
-    rdoa = _dot(rays, oa)
-    oaoa = oa @ oa
-    qa = baba - bard * bard
+    baba = float(ba @ ba)
+    baoa = float(oa @ ba)
+    dd = xx * xx + yy * yy + 1.0
+    bard = xx * ba[0] + yy * ba[1] + ba[2]
+    rdoa = xx * oa[0] + yy * oa[1] + oa[2]
+    qa = baba * dd - bard * bard
     qb = baba * rdoa - baoa * bard
-    qc = baba * oaoa - baoa * baoa - r * r * baba
-    h = qb * qb - qa * qc
-    ok = (h >= 0) & (qa > 1e-12)
-    tb = np.where(ok, (-qb - np.sqrt(np.maximum(h, 0))) / np.where(qa > 1e-12, qa, 1.0), np.inf)
-    y = baoa + tb * bard
-    t = np.where(ok & (y > 0) & (y < baba), tb, np.inf)
-    for c in (a, b):  # end caps (spheres) where the body was missed
-        bc = _dot(rays, c)
-        hc = bc * bc - (c @ c - r * r)
-        tc = bc - np.sqrt(np.maximum(hc, 0))
-        t = np.where((hc >= 0) & (tc > 0) & (tc < t), tc, t)
-    t[t <= 1e-3] = np.inf
-    p = rays * np.where(np.isfinite(t), t, 0.0)[:, None]
-    s = np.clip(_dot(p - a, ba) / max(baba, 1e-12), 0.0, 1.0)
-    n = p - (a + s[:, None] * ba)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return t, n
+    qc = baba * float(oa @ oa) - baoa * baoa - r * r * baba
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-qb - np.sqrt(qb * qb - qa * qc)) / qa  # NaN where missed
+        w = baoa + t * bard
+        t = np.where((w > 0) & (w < baba), t, np.inf)
+        for c in (a, b):  # end caps (spheres) where the body was missed
+            dc = xx * c[0] + yy * c[1] + c[2]
+            tc = (dc - np.sqrt(dc * dc - dd * (float(c @ c) - r * r))) / dd
+            t = np.where((tc > 0) & (tc < t), tc, t)
+    t[~(t > 1e-3)] = np.inf
+    return t
+
+
+def _capsule_normals(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit surface normals (P, 3) at points on capsule a-b: away from the nearest axis point."""
+    ba = b - a
+    s = np.clip(_dot(points - a, ba) / max(float(ba @ ba), 1e-12), 0.0, 1.0)
+    n = points - (a + s[:, None] * ba)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _pixel_box(a: np.ndarray, b: np.ndarray, r: float, K: np.ndarray, width: int, height: int):
     """Image box (u0, v0, u1, v1) that holds a capsule's silhouette, or None if off-image."""
-    pts = np.stack([a, b])
-    if (pts[:, 2] <= r + 0.01).any():
+    za, zb = a[2], b[2]
+    if min(za, zb) <= r + 0.01:
         return 0, 0, width, height  # reaches near the camera: no tight box
-    uv = pts[:, :2] / pts[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-    pad = K[0, 0] * r / (pts[:, 2].min() - r) + 2
-    u0, v0 = np.floor(uv.min(0) - pad).astype(int)
-    u1, v1 = np.ceil(uv.max(0) + pad).astype(int)
-    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, width), min(v1, height)
+    us = (K[0, 0] * a[0] / za + K[0, 2], K[0, 0] * b[0] / zb + K[0, 2])
+    vs = (K[1, 1] * a[1] / za + K[1, 2], K[1, 1] * b[1] / zb + K[1, 2])
+    pad = K[0, 0] * r / (min(za, zb) - r) + 2
+    u0, u1 = max(int(min(us) - pad), 0), min(int(max(us) + pad) + 1, width)
+    v0, v1 = max(int(min(vs) - pad), 0), min(int(max(vs) + pad) + 1, height)
     return None if u0 >= u1 or v0 >= v1 else (u0, v0, u1, v1)
-
-
-@functools.lru_cache(maxsize=4)
-def _unit_rays(fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> np.ndarray:
-    vv, uu = np.mgrid[0:height, 0:width]
-    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones((height, width))], -1)
-    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-    rays.flags.writeable = False
-    return rays
 
 
 def raycast_hands(
     K: np.ndarray, width: int, height: int, hands: list[tuple[np.ndarray, tuple[int, int, int], str]]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ray-cast (joints, skin BGR, side) hands: (H, W) z-depth (inf off them), shaded BGR, hit mask."""
-    rays = _unit_rays(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
-    t_best = np.full((height, width), np.inf)
-    normal = np.zeros((height, width, 3))
-    owner = np.full((height, width), -1)
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    xs_all = ((np.arange(width) - cx) / fx).astype(np.float32)
+    ys_all = ((np.arange(height) - cy) / fy).astype(np.float32)
+    depth = np.full((height, width), np.inf, np.float32)
+    owner = np.full((height, width), -1, np.int32)
     palette: list[tuple[int, int, int]] = []
+    caps_all: list[tuple[np.ndarray, np.ndarray]] = []
     for joints, skin, side in hands:
         if not np.isfinite(joints).all() or (joints[:, 2] <= 0.05).any():
             continue
         for a, b, r, is_nail in hand_capsules(np.asarray(joints, np.float64), side):
             k = len(palette)
             palette.append(NAIL if is_nail else skin)
+            caps_all.append((a, b))
             box = _pixel_box(a, b, r, K, width, height)
             if box is None:
                 continue
             u0, v0, u1, v1 = box
-            sub = rays[v0:v1, u0:u1].reshape(-1, 3)
-            t, n = _capsule_hits(sub, a, b, r)
-            t = t.reshape(v1 - v0, u1 - u0)
-            near = t < t_best[v0:v1, u0:u1]
-            t_best[v0:v1, u0:u1][near] = t[near]
-            normal[v0:v1, u0:u1][near] = n.reshape(v1 - v0, u1 - u0, 3)[near]
-            owner[v0:v1, u0:u1][near] = k
+            z = _capsule_depth(xs_all[u0:u1], ys_all[v0:v1], a.astype(np.float32), b.astype(np.float32), r)
+            sub = depth[v0:v1, u0:u1]
+            near = z < sub
+            np.copyto(sub, z, where=near)
+            np.copyto(owner[v0:v1, u0:u1], k, where=near)
     mask = owner >= 0
-    depth = np.where(mask, t_best * rays[..., 2], np.inf)
-    color = np.zeros((height, width, 3))
+    color = np.zeros((height, width, 3), np.float32)
     if mask.any():
-        n = normal[mask]
+        vi, ui = np.nonzero(mask)
+        ids = owner[vi, ui]
+        d = np.stack([xs_all[ui], ys_all[vi], np.ones(len(ui), np.float32)], 1)
+        pts = d * depth[vi, ui][:, None]
+        n = np.zeros_like(pts)
+        for k in np.unique(ids):  # normals only where each capsule won
+            sel = ids == k
+            n[sel] = _capsule_normals(pts[sel], *caps_all[k])
+        unit = d / np.linalg.norm(d, axis=1, keepdims=True)
         lam = np.clip(_dot(n, _LIGHT), 0.0, 1.0)
-        rim = np.clip(-(n * rays[mask]).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
+        rim = np.clip(-(n * unit).sum(1), 0.0, 1.0)  # darker toward silhouettes, like real skin
         shade = 0.30 + 0.60 * lam + 0.25 * rim
-        colors = np.array(palette, float)
-        color[mask] = np.clip(colors[owner[mask]] * shade[:, None], 0, 255)
+        colors = np.array(palette, np.float32)
+        color[vi, ui] = np.clip(colors[ids] * shade[:, None], 0, 255)
     return depth, color, mask
 
 
