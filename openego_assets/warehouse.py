@@ -188,7 +188,8 @@ def hand_frames_from_arrow(table: pa.Table) -> HandFrames:
         right_joints=_fixed_to_numpy(table.column("right_joints"), (NUM_JOINTS, 3), np.float32),
         left_visible=_fixed_to_numpy(table.column("left_visible"), (NUM_JOINTS,), bool),
         right_visible=_fixed_to_numpy(table.column("right_visible"), (NUM_JOINTS,), bool),
-        source_ts_ns=None if ts.null_count == len(ts) else ts.to_numpy(zero_copy_only=False).astype(np.int64),
+        # Only a column without nulls is a clock (rows of several recordings may mix clocked and not).
+        source_ts_ns=ts.to_numpy().astype(np.int64) if ts.null_count == 0 and len(ts) else None,
     )
 
 
