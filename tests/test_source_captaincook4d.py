@@ -35,6 +35,13 @@ from openego_assets.transforms.geometry import project_pinhole
 REAL = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "real" / "captaincook4d"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _hand_model():
+    from openego_assets.detection.model import ensure_model
+
+    ensure_model()  # the real HandLandmarker model, built from the mediapipe 0.10.21 wheel once
+
+
 @pytest.fixture(scope="module")
 def sample(tmp_path_factory):
     root = tmp_path_factory.mktemp("captaincook4d")

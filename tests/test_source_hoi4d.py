@@ -15,6 +15,13 @@ from openego_assets.sources import get_reader
 from openego_assets.sources.hoi4d import HOI4DReader, read_action_events
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _hand_model():
+    from openego_assets.detection.model import ensure_model
+
+    ensure_model()  # the real HandLandmarker model, built from the mediapipe 0.10.21 wheel once
+
+
 @pytest.fixture(scope="module")
 def sample(tmp_path_factory):
     root = tmp_path_factory.mktemp("hoi4d")
