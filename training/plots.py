@@ -27,6 +27,9 @@ def plot_metrics(rows: list[dict], path: str | Path, title: str = "") -> Path:
         ax.set_xlabel("horizon (frames at 15 fps)")
         ax.set_ylabel(f"{metric.upper()} (m)")
         ax.set_xscale("log", base=2)
+        hs = sorted({r["horizon"] for r in overall})
+        ax.set_xticks(hs, [str(h) for h in hs])
+        ax.minorticks_off()
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     if title:
