@@ -422,3 +422,18 @@ def test_nan_camera_pose_row_makes_that_frame_missing(sample, tmp_path):
         keep = np.ones(len(truth), bool)
         keep[5] = False
         np.testing.assert_array_equal(got.frames.visible(hand)[keep], truth.visible(hand)[keep])
+
+
+def test_fast_and_line_parsers_agree(sample, tmp_path):
+    from openego_assets.sources.holoassist import _read_table_arrow, _read_table_lines
+
+    root, _ = sample
+    path = root / MAIN / "Export_py" / "Hands/Left_sync.txt"
+    fast, slow = _read_table_arrow(path, HAND_COLUMNS), _read_table_lines(path, HAND_COLUMNS)
+    np.testing.assert_array_equal(fast[0], slow[0])  # NaN where NaN
+    np.testing.assert_array_equal(fast[1], slow[1])
+    assert fast[1].dtype == np.int64 and fast[1][0] > 6e17  # ticks exact, not via float
+    # A trailing tab on every line is rejected by the fast parser and tolerated by the fallback.
+    odd = tmp_path / "Left_sync.txt"
+    odd.write_text("".join(line + "\t\n" for line in path.read_text().splitlines()))
+    np.testing.assert_array_equal(read_table(odd, HAND_COLUMNS)[0], slow[0])

@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
 
 from openego_assets.errors import ReaderError
 from openego_assets.licenses import license_id
@@ -85,7 +87,40 @@ def ticks_to_unix_ns(ticks: np.ndarray) -> np.ndarray:
 
 
 def read_table(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
-    """A tab-separated \\psi export: (values (N, columns) float64, ticks (N,) int64 from column 1)."""
+    """A tab-separated \\psi export: (values (N, columns) float64, ticks (N,) int64 from column 1).
+
+    Arrow's CSV parser first (~3x faster); anything it rejects is parsed again line by line,
+    which either tolerates it (a trailing tab, trailing blank lines) or names the bad line.
+    """
+    try:
+        return _read_table_arrow(path, columns)
+    except (pa.ArrowInvalid, OSError):
+        return _read_table_lines(path, columns)
+
+
+def _read_table_arrow(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    types = {f"f{i}": pa.float64() for i in range(columns)}
+    types["f1"] = pa.int64()  # .NET ticks (~6.4e17) do not fit a double exactly
+    table = pa_csv.read_csv(
+        path,
+        read_options=pa_csv.ReadOptions(
+            autogenerate_column_names=True, use_threads=False, block_size=1 << 26
+        ),
+        # Empty lines are errors (row i is frame i), NaN is a number, nothing is quoted.
+        parse_options=pa_csv.ParseOptions(delimiter="\t", quote_char=False, ignore_empty_lines=False),
+        convert_options=pa_csv.ConvertOptions(
+            column_types=types, null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False
+        ),
+    )
+    if table.num_columns != columns or table.num_rows == 0:
+        raise pa.ArrowInvalid(f"{table.num_columns} columns, {table.num_rows} rows")
+    values = np.empty((table.num_rows, columns), np.float64)
+    for i, col in enumerate(table.columns):
+        values[:, i] = col.to_numpy()
+    return values, table.column(1).to_numpy().astype(np.int64)
+
+
+def _read_table_lines(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
