@@ -189,3 +189,17 @@ def test_bad_input_is_a_reader_error_naming_the_file(sample, tmp_path):
     (ref.files["frames"] / "color-000003.jpg").unlink()
     with pytest.raises(ReaderError, match="without gaps"):
         reader.read(ref)
+
+
+def test_annotations_from_the_csv_twin_match_the_json(sample, tmp_path):
+    root, _ = sample
+    (tmp_path / "annotation_csv").mkdir()
+    shutil.copy(root / "annotation_csv" / "step_annotations.csv", tmp_path / "annotation_csv")
+    from_csv = load_annotations(tmp_path)
+    from_json = load_annotations(root)
+    assert sorted(from_csv) == sorted(from_json)
+    for rid, a in from_json.items():
+        got = [
+            (s["step_id"], s["start_time"], s["end_time"], s["description"]) for s in from_csv[rid]["steps"]
+        ]
+        assert got == [(s["step_id"], s["start_time"], s["end_time"], s["description"]) for s in a["steps"]]
