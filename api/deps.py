@@ -1,4 +1,8 @@
-"""Typed FastAPI dependencies: the service, the caller's key, and what it may see."""
+"""Typed FastAPI dependencies: the service, the caller's key, and what it may see.
+
+All are `async def` although they do not await: each sync dependency would cost a thread-pool
+round trip per request, more than the work itself (a SQLite lookup by hash).
+"""
 
 from __future__ import annotations
 
@@ -17,14 +21,14 @@ api_key_header = APIKeyHeader(
 )
 
 
-def get_service(request: Request) -> Service:
+async def get_service(request: Request) -> Service:
     return request.app.state.service
 
 
 ServiceDep = Annotated[Service, Depends(get_service)]
 
 
-def get_key(service: ServiceDep, key: Annotated[str | None, Security(api_key_header)]) -> ApiKey:
+async def get_key(service: ServiceDep, key: Annotated[str | None, Security(api_key_header)]) -> ApiKey:
     if not key:
         raise HTTPException(401, "missing X-API-Key header", headers={"WWW-Authenticate": "X-API-Key"})
     found = service.keys.authenticate(key)
@@ -36,7 +40,7 @@ def get_key(service: ServiceDep, key: Annotated[str | None, Security(api_key_hea
 KeyDep = Annotated[ApiKey, Depends(get_key)]
 
 
-def get_access(service: ServiceDep, key: KeyDep) -> Access:
+async def get_access(service: ServiceDep, key: KeyDep) -> Access:
     return access_for_key(key, service.index.licenses)
 
 
@@ -50,7 +54,7 @@ def _query_names(dependant) -> list[str]:
     return names
 
 
-def reject_unknown_query(request: Request) -> None:
+async def reject_unknown_query(request: Request) -> None:
     """422 for a query parameter the route does not take: a typo must not silently widen a query."""
     route = request.scope.get("route")
     dependant = getattr(route, "dependant", None)

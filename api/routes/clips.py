@@ -2,10 +2,12 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
+import orjson
 from fastapi import APIRouter, Query
+from fastapi.responses import Response
 
 from api.deps import AccessDep, ServiceDep
-from api.models import Clip, ClipsPage
+from api.models import ClipsPage
 from api.query import MAX_CURSOR_CHARS, MAX_LIMIT, MAX_TASK_CHARS, MAX_TEXT_CHARS, ClipQuery, run_clip_query
 
 router = APIRouter(tags=["clips"])
@@ -22,7 +24,7 @@ ActorParam = Literal["left_hand", "right_hand", "both_hands", "person"]
     "objects, with porter stemming; results are then ranked by score. Sources this key may not "
     "see are left out and counted in `withheld`.",
 )
-def list_clips(
+async def list_clips(
     service: ServiceDep,
     access: AccessDep,
     task: Annotated[str | None, Query(max_length=MAX_TASK_CHARS, description="substring of the task")] = None,
@@ -34,22 +36,25 @@ def list_clips(
     ] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = 50,
     cursor: Annotated[str | None, Query(max_length=MAX_CURSOR_CHARS)] = None,
-) -> ClipsPage:
+) -> Response:
     q = ClipQuery(task, actor, text, source, commercial_use, limit, cursor)
     page = run_clip_query(service.index, access, q, max_limit=service.settings.max_limit)
     items = [
-        Clip(
-            clip_id=r.clip_id,
-            recording_id=r.recording_id,
-            source=r.source,
-            task=r.task,
-            actor=r.actor,
-            label=r.label,
-            objects=list(r.objects),
-            t_start=r.t_start,
-            t_end=r.t_end,
-            score=r.score,
-        )
+        {
+            "clip_id": r.clip_id,
+            "recording_id": r.recording_id,
+            "source": r.source,
+            "task": r.task,
+            "actor": r.actor,
+            "label": r.label,
+            "objects": list(r.objects),
+            "t_start": r.t_start,
+            "t_end": r.t_end,
+            "score": r.score,
+        }
         for r in page.items
     ]
-    return ClipsPage(items=items, withheld=page.withheld, next_cursor=page.next_cursor)
+    # The body is the ClipsPage model (see response_model, and the schemathesis test); written
+    # directly, since revalidating 1,000 items costs more than the query.
+    body = {"items": items, "withheld": page.withheld, "next_cursor": page.next_cursor}
+    return Response(orjson.dumps(body), media_type="application/json")

@@ -9,5 +9,5 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health, summary="liveness (no key needed)")
-def healthz(service: ServiceDep) -> Health:
+async def healthz(service: ServiceDep) -> Health:
     return Health(status="ok", index=service.index.fingerprint)

@@ -93,7 +93,7 @@ def _with_meta(clip: ClipRow, table: pa.Table) -> pa.Table:
         404: {"description": "unknown clip"},
     },
 )
-def clip_joints(
+async def clip_joints(
     service: ServiceDep,
     access: AccessDep,
     clip_id: Annotated[str, PathParam(max_length=1000)],

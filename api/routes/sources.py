@@ -12,7 +12,7 @@ router = APIRouter(tags=["sources"])
 @router.get(
     "/v1/sources", response_model=SourcesPage, summary="sources, license facts, and this key's access"
 )
-def list_sources(service: ServiceDep, key: KeyDep, access: AccessDep) -> SourcesPage:
+async def list_sources(service: ServiceDep, key: KeyDep, access: AccessDep) -> SourcesPage:
     licenses = service.index.licenses
     out = [
         SourceInfo(
