@@ -179,7 +179,9 @@ def main() -> None:
         print(f"{r[0]:{width}s}  {r[1]:>12s}  {r[2]:>34s}  {r[3]}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2))
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(results, indent=2))
+    os.replace(tmp, out)
     print(f"wrote {out}")
 
 
