@@ -14,6 +14,7 @@ the bytes per frame on disk. Baselines measured in the same run:
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 import tempfile
@@ -33,8 +34,10 @@ from openego_assets.sources import get_reader  # noqa: E402
 def _write_sample(name: str, out: Path, recordings: int, duration: float):
     writer = get_writer(name)
     kwargs = {"num_recordings": recordings, "duration_s": duration}
-    if name == "openego_release":
-        kwargs["video"] = False
+    params = inspect.signature(writer).parameters
+    for flag in ("video", "render_video"):  # pose-only ingest: no video to render or read
+        if flag in params:
+            kwargs[flag] = False
     try:
         return writer(out, seed=0, **kwargs)
     except TypeError:

@@ -200,6 +200,9 @@ def demo(
     data_dir.mkdir(parents=True, exist_ok=True)
     sample_dirs: dict[str, Path] = {}
     writers = available_writers()
+    if "openego_release" in writers:
+        # The release keeps EgoDex in its native layout, so the release sample already holds it.
+        writers = [w for w in writers if w != "egodex"]
     with console.status("writing samples") as status:
         for name in writers:
             status.update(f"writing the {name} sample")
