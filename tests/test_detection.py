@@ -171,3 +171,25 @@ def test_task_bundle_is_built_uncompressed_from_the_wheel(tmp_path, monkeypatch)
         z.writestr("mediapipe/__init__.py", b"")
     with pytest.raises(RuntimeError, match="wheel lacks"):
         m.build_task_from_wheel(bad, tmp_path / "x.task")
+
+
+def test_rendered_depth_is_the_hand_surface():
+    from openego_assets.samples.motion import generate_recording
+    from openego_assets.samples.render import TABLE, hand_capsules, render_rgbd
+    from openego_assets.transforms.geometry import back_project
+
+    truth = generate_recording("hoi4d", "x", seed=4, duration_s=0.2, fps=10, width=320, height=240,
+                               occlusions=False, camera_motion=False)  # fmt: skip
+    K = np.asarray(truth.extras["K"])
+    right = truth.extras["right_joints_full"][0].astype(np.float64)
+    img, depth = render_rgbd(K, 320, 240, None, right, {}, table_depth_m=0.9)
+    hand = depth < 0.9 - 1e-6
+    assert hand.mean() > 0.02 and (img[~hand] == TABLE).all()  # off the hand: the table, at 0.9 m
+    vs, us = np.nonzero(hand)
+    pts = back_project(np.stack([us, vs], 1).astype(float), depth[vs, us], K)
+    gaps = []
+    for a, b, r, _ in hand_capsules(right, "right"):
+        ba = b - a
+        s = np.clip(((pts - a) @ ba) / (ba @ ba), 0.0, 1.0)
+        gaps.append(np.linalg.norm(pts - (a + s[:, None] * ba), axis=1) - r)
+    assert np.abs(np.min(gaps, axis=0)).max() < 5e-4  # every hand pixel lies on a capsule surface
