@@ -170,8 +170,14 @@ def detect_recording(
     """Run one VIDEO-mode landmarker across a recording's BGR frames."""
     out = []
     with HandLandmarkDetector(model_path, **detector_options) as det:
-        for img, t in zip(frames, times_s, strict=True):
+        times = iter(times_s)
+        for img in frames:  # frames may be a generator; its length is checked against the times
+            t = next(times, None)
+            if t is None:
+                raise ValueError("more frames than frame times")
             out.append(assign_sides(det.detect(img, float(t)), handedness))
+        if next(times, None) is not None:
+            raise ValueError("fewer frames than frame times")
     return out
 
 

@@ -273,12 +273,12 @@ class CaptainCook4DReader:
         uv2xy, ahat_extr, scale = self._ahat_calibration(calib, meta)
         rays = ahat_ray_table(uv2xy, scale)
 
-        images = []
-        for p in color:
-            img = cv2.imread(str(p))
-            if img is None or img.shape[:2] != (height, width):
-                raise ReaderError(p, f"PV frame is unreadable or not {width}x{height}")
-            images.append(img)
+        def images() -> Iterator[np.ndarray]:  # streamed: a recording's frames do not fit in memory
+            for p in color:
+                img = cv2.imread(str(p))
+                if img is None or img.shape[:2] != (height, width):
+                    raise ReaderError(p, f"PV frame is unreadable or not {width}x{height}")
+                yield img
 
         def depths() -> Iterator[np.ndarray]:
             for i, p in enumerate(depth_files):
@@ -296,7 +296,7 @@ class CaptainCook4DReader:
 
         from openego_assets.detection.landmarker import detect_recording
 
-        dets = detect_recording(images, t_s, handedness=self.handedness, model_path=self.model_path)
+        dets = detect_recording(images(), t_s, handedness=self.handedness, model_path=self.model_path)
         frames = hand_frames_from_detections(dets, depths(), K, t_s, self.sampling)
         frames.source_ts_ns = (pv_ts * 100).astype(np.int64)
 

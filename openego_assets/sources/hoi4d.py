@@ -373,16 +373,20 @@ class HOI4DReader:
         else:
             raise ReaderError(rgb_dir, "no RGB frames (image.mp4 or 00000.jpg ...) for detection")
         n = len(depth_files)
-        imgs = []
-        for img in images:
-            if len(imgs) == n:
-                break
-            if img is None or img.shape[:2] != tuple(shape):
-                raise ReaderError(rgb_dir, f"RGB frame {len(imgs)} is missing or not {shape[1]}x{shape[0]}")
-            imgs.append(img)
-        if len(imgs) != n:
-            raise ReaderError(rgb_dir, f"{len(imgs)} RGB frames for {n} depth frames")
-        dets = detect_recording(imgs, t_s, handedness=self.handedness, model_path=self.model_path)
+
+        def checked() -> Iterator[np.ndarray]:  # streamed: a whole recording does not fit in memory
+            count = 0
+            for img in images:
+                if count == n:
+                    return
+                if img is None or img.shape[:2] != tuple(shape):
+                    raise ReaderError(rgb_dir, f"RGB frame {count} is missing or not {shape[1]}x{shape[0]}")
+                count += 1
+                yield img
+            if count != n:
+                raise ReaderError(rgb_dir, f"{count} RGB frames for {n} depth frames")
+
+        dets = detect_recording(checked(), t_s, handedness=self.handedness, model_path=self.model_path)
 
         def depths():
             for p in depth_files:
