@@ -55,7 +55,10 @@ class ManoModelMissing(FileNotFoundError):
 
 
 class _ChumpyStub:
-    """Stands in for any chumpy class while unpickling; keeps the pickled state."""
+    """Stands in for any chumpy class while unpickling; keeps the pickled state.
+
+    chumpy's Ch pickles its __dict__ (minus caches); a plain Ch keeps its array in `x`.
+    """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self._args = args
@@ -67,8 +70,9 @@ class _ChumpyStub:
         state = getattr(self, "_state", None)
         if isinstance(state, dict) and "x" in state:
             return np.asarray(_to_numpy(state["x"]), np.float64)
-        if self._args and isinstance(self._args[0], np.ndarray):
-            return np.asarray(self._args[0], np.float64)
+        args = getattr(self, "_args", ())  # unpickling (NEWOBJ) does not call __init__
+        if args and isinstance(args[0], np.ndarray):
+            return np.asarray(args[0], np.float64)
         raise ValueError(f"cannot turn a pickled chumpy object (state {type(state).__name__}) into an array")
 
 
@@ -99,7 +103,10 @@ def load_mano_pickle(path: str | Path) -> dict[str, Any]:
         raise ReaderError(path, f"not a readable MANO pickle: {type(e).__name__}: {e}") from e
     if not isinstance(data, dict):
         raise ReaderError(path, f"MANO pickle holds {type(data).__name__}, expected a dict")
-    out = {k: _to_numpy(v) for k, v in data.items()}
+    try:
+        out = {k: _to_numpy(v) for k, v in data.items()}
+    except ValueError as e:
+        raise ReaderError(path, str(e)) from e
     for key, shape in (("v_template", (NUM_VERTS, 3)), ("J_regressor", (16, NUM_VERTS))):
         if key not in out:
             raise ReaderError(path, f"MANO pickle lacks key {key!r}")

@@ -137,3 +137,14 @@ def test_missing_model_says_so(tmp_path, monkeypatch):
     (tmp_path / "MANO_RIGHT.pkl").write_bytes(b"not a pickle")
     with pytest.raises(ReaderError, match="MANO_RIGHT.pkl: not a readable MANO pickle"):
         ManoLayer(tmp_path, "right")
+
+
+def test_a_chumpy_object_without_an_array_is_a_clear_error(tmp_path, mano_dir):
+    raw = (mano_dir / "MANO_RIGHT.pkl").read_bytes()
+    # Same pickle, but the chumpy object's state names its array differently (an unsupported class).
+    at = raw.index(b"chumpy.ch")
+    (tmp_path / "MANO_RIGHT.pkl").write_bytes(
+        raw[:at] + raw[at:].replace(b"X\x01\x00\x00\x00x", b"X\x01\x00\x00\x00y", 1)
+    )
+    with pytest.raises(ReaderError, match="cannot turn a pickled chumpy object"):
+        load_mano_pickle(tmp_path / "MANO_RIGHT.pkl")
