@@ -69,6 +69,8 @@ def test_mano_fits_give_the_camera_frame_joints_exactly(sample, with_mano):
         err = _errors(data, truth, fit)
         assert len(err) > 100 and err.max() < 1e-4, err.max()
         assert data.extras["hand_source"] == "mano"
+        # The fitted joints reproject onto the files' kps2D (axes, order and units check out).
+        assert data.extras["kps2d_reprojection_px"]["right"] < 0.01
     # The left hand appears in one sequence only; the other has no left pickles and no drawn left hand.
     assert sum(t.extras["pose_frames"]["left"].any() for t in truths.values()) == 1
 

@@ -36,6 +36,7 @@ from openego_assets.mano import ManoLayer, ManoModelMissing, resolve_model_dir
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.geometry import project_pinhole
 from schemas.joints import NUM_JOINTS
 from schemas.records import Primitive, Recording
 from schemas.sources import Origin, recording_id
@@ -111,6 +112,9 @@ def read_hand_pickle(path: Path) -> dict[str, np.ndarray]:
         if a.shape != shape or not np.isfinite(a).all():
             raise ReaderError(path, f"{key} has shape {a.shape} or non-finite values, expected {shape}")
         out[key] = a
+    kps = data.get("kps2D")
+    if kps is not None and np.shape(kps) == (21, 2):
+        out["kps2D"] = np.asarray(kps, np.float64)
     return out
 
 
@@ -143,6 +147,7 @@ class HOI4DReader:
       fallback: "detection" (frames without a fit, or all frames without MANO) or "none".
       handedness / surface_offset_m / model_path: detection settings (see openego_assets.detection).
       require_in_image: a MANO joint counts as visible only if it projects into the image.
+      max_kps2d_error_px: warn when fitted joints reproject farther than this from kps2D.
     """
 
     name: ClassVar[str] = SOURCE
@@ -155,6 +160,7 @@ class HOI4DReader:
         surface_offset_m: float = 0.01,
         require_in_image: bool = True,
         model_path: str | None = None,
+        max_kps2d_error_px: float = 15.0,
     ):
         if fallback not in ("detection", "none"):
             raise ValueError(f"fallback must be 'detection' or 'none', got {fallback!r}")
@@ -164,6 +170,7 @@ class HOI4DReader:
         self.sampling = DepthSampling(surface_offset_m=surface_offset_m)
         self.require_in_image = require_in_image
         self.model_path = model_path
+        self.max_kps2d_error_px = max_kps2d_error_px
         self._layers: dict[str, ManoLayer] = {}
 
     # --- discovery ---------------------------------------------------------------------------
@@ -236,6 +243,7 @@ class HOI4DReader:
         frames = HandFrames.empty(n, fps)
         frames.t_s = t_s
         has_pose = {side: np.zeros(n, bool) for side in ("left", "right")}
+        reprojection: dict[str, float] = {}
         mano_ok = self._mano_available(ref)
         if not mano_ok and self.fallback == "none":
             raise ReaderError(
@@ -245,7 +253,17 @@ class HOI4DReader:
             )
         for side in ("right", "left"):
             if mano_ok and f"hand_{side}" in files:
-                idx, joints = self._mano_joints(files[f"hand_{side}"], side, n)
+                idx, joints, kps = self._mano_joints(files[f"hand_{side}"], side, n)
+                if kps is not None and len(idx):
+                    # The check the docs ask for: the fitted joints must reproject onto kps2D
+                    # (a wrong axis convention, joint order or unit shows up here).
+                    px = float(np.median(np.linalg.norm(project_pinhole(joints, K) - kps, axis=-1)))
+                    reprojection[side] = px
+                    if not px < self.max_kps2d_error_px:
+                        log.warning(
+                            "%s: %s MANO joints reproject %.1f px (median) from kps2D: check the "
+                            "camera axes and joint order", ref.path, side, px,
+                        )  # fmt: skip
                 vis = np.isfinite(joints).all(-1) & (joints[..., 2] > 0.05)
                 if self.require_in_image:
                     z = np.where(joints[..., 2] > 0, joints[..., 2], np.nan)
@@ -307,6 +325,7 @@ class HOI4DReader:
             primitives,
             extras={
                 "pose_frames": has_pose,
+                "kps2d_reprojection_px": reprojection,
                 "hand_source": "mano" if mano_ok else "detection",
                 "category": CATEGORIES.get(meta["category"]),
             },
@@ -339,13 +358,15 @@ class HOI4DReader:
         )
         return [p for _, p in indexed]
 
-    def _mano_joints(self, folder: Path, side: str, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Frame indices with a fit and their (k, 21, 3) camera-frame joints (meters)."""
+    def _mano_joints(
+        self, folder: Path, side: str, n: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Frame indices with a fit, their (k, 21, 3) camera-frame joints (m), and kps2D if all have it."""
         items = sorted(
             (i, p) for p in folder.glob("*.pickle") if (i := frame_index(p.stem)) is not None and i < n
         )
         if not items:
-            return np.zeros(0, int), np.zeros((0, NUM_JOINTS, 3))
+            return np.zeros(0, int), np.zeros((0, NUM_JOINTS, 3)), None
         params = [read_hand_pickle(p) for _, p in items]
         pose = np.stack([p["poseCoeff"] for p in params])
         joints = self._layer(side).forward(
@@ -358,7 +379,8 @@ class HOI4DReader:
         if far.any():
             bad = items[int(np.argmax(far))][1]
             raise ReaderError(bad, "hand is more than 5 m from the camera: trans is not in meters")
-        return np.array([i for i, _ in items]), joints
+        kps = np.stack([p["kps2D"] for p in params]) if all("kps2D" in p for p in params) else None
+        return np.array([i for i, _ in items]), joints, kps
 
     def _detect(
         self, rgb_dir: Path, depth_files: list[Path], K: np.ndarray, t_s: np.ndarray, shape
