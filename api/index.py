@@ -1,16 +1,17 @@
-"""The serving index: a DuckDB file built from the warehouse, holding clips and a BM25 text index.
+"""The serving index: built by DuckDB from the warehouse, served from memory-mapped files.
 
-<data-dir>/api/index-<fingerprint>.duckdb, where the fingerprint hashes the warehouse files it was
-built from, so a changed warehouse gets a new index and the old one is never half-overwritten.
+<data-dir>/api/index-<fingerprint>/, where the fingerprint hashes the warehouse files it was built
+from, so a changed warehouse gets a new folder and the old one is never half-overwritten.
 
-- `clips`: one row per primitive, physically sorted by `seq` = order of (source, task, actor,
-  recording, t_start), so filters on source/task prune row groups by their min/max statistics and
-  `ORDER BY seq LIMIT n` stops early. `clip_id` is the primitive id in URL-safe base64.
-- Text: the DuckDB fts extension (porter stemmer, English stop words) indexes each distinct
-  (label, objects) text; `postings` expands its terms to clips with the filter columns and the
-  clip's BM25 weight per term (Lucene idf; k1=1.2, b=0.75), sorted by term, so a query reads only
-  its terms' rows. Weights are integers (1e-6 units): sums are exact in any order, which keeps
-  ranking, and so cursors, stable.
+- `index.duckdb` (the build's tables, for the operator too): `clips`, one row per primitive,
+  numbered `seq` in (source, task, actor, recording, t_start) order; `runs`, the seq range of each
+  (source, task, actor); the DuckDB fts extension's index (porter stemmer, English stop words) of
+  each distinct (label, objects) text, and `postings`: its terms expanded to clips with each
+  clip's BM25 weight per term (Lucene idf; k1=1.2, b=0.75) as an integer (1e-6 units), so sums
+  are exact in any order, which keeps ranking, and so cursors, stable.
+- What the server maps (ClipIndex): `clips.arrow` (rows by seq), `clip_ids.arrow` (sorted, for
+  lookups), per-clip codes and per-term postings sorted by seq (`*.npy`).
+- `clip_id` is the primitive id in URL-safe base64 without padding.
 """
 
 from __future__ import annotations
@@ -349,7 +350,6 @@ class ClipIndex:
         )
         self._post_off = np.load(self.path / "post_offsets.npy")
         self._post_seq, self._post_w = mapped("post_seq.npy"), mapped("post_w.npy")
-        self._n_tasks = max(self.tasks.values(), default=-1) + 1
 
     def _cur(self) -> duckdb.DuckDBPyConnection:
         cur = getattr(self._local, "cur", None)
@@ -392,19 +392,6 @@ class ClipIndex:
         if flt.actor is not None:
             mask &= self._run_act == ACTORS.index(flt.actor)
         return self._run_lo[mask], self._run_hi[mask]
-
-    def _accepts(self, flt: ClipFilter, seqs: np.ndarray) -> np.ndarray:
-        """Which of `seqs` pass the filter (by the per-clip codes)."""
-        src_ok = np.zeros(len(SOURCE_IDS), bool)
-        src_ok[[SOURCE_IDS.index(s) for s in flt.sources]] = True
-        ok = src_ok[self._src[seqs]]
-        if flt.task_ids is not None:
-            task_ok = np.zeros(self._n_tasks + 1, bool)  # index 0: no task
-            task_ok[[t + 1 for t in flt.task_ids if 0 <= t < self._n_tasks]] = True
-            ok &= task_ok[self._task[seqs] + 1]
-        if flt.actor is not None:
-            ok &= self._act[seqs] == ACTORS.index(flt.actor)
-        return ok
 
     def _rows_by_seq(self, seqs: Sequence[int], scores: Sequence[int] | None = None) -> list[ClipRow]:
         if not len(seqs):
