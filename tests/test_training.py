@@ -413,3 +413,17 @@ def test_rollout_beyond_the_model_horizon_feeds_predictions_back(wh: Path) -> No
         )
     np.testing.assert_allclose(out[:, :4], first.numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(out[:, 4:8], second.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_recordings_without_a_split_row_are_on_neither_side(wh: Path, tmp_path: Path) -> None:
+    import shutil
+
+    shutil.copytree(wh / "warehouse", tmp_path / "warehouse")
+    rows = warehouse.read_table(tmp_path, "splits", ["hoi4d"]).to_pylist()
+    dropped = rows.pop(0)["recording_id"]
+    warehouse.write_partition(tmp_path, "splits", "hoi4d", pa.Table.from_pylist(rows, schema=SPLITS))
+    store = load_store(tmp_path, image_size=32, use_video=False)
+    split = assign_split(store, tmp_path)
+    i = store.recording_ids.index(dropped)
+    assert i not in split.train and i not in split.heldout
+    assert len(split.train) + len(split.heldout) == 5

@@ -372,6 +372,8 @@ def assign_split(
             raise ValueError(f"{data_dir}: the splits table is empty; materialize `splits` first")
         split = {r["recording_id"]: r["split"] for r in rows}
         held = np.array([split.get(rid) == "heldout" for rid in store.recording_ids])
+        # A recording with no splits row yet is on neither side (it might be held out later).
+        assigned = np.array([rid in split for rid in store.recording_ids])
         groups = [rid for rid, h in zip(store.recording_ids, held, strict=True) if h]
     elif by in ("subject", "environment"):
         values = store.subjects if by == "subject" else store.environments
@@ -388,12 +390,16 @@ def assign_split(
             chosen.append(k)
             count += keys.count(k)
         held = np.array([k in chosen for k in keys])
+        assigned = np.ones(n, bool)
         groups = sorted(chosen)
     else:
         raise ValueError(f"unknown holdout_by {by!r}; expected recording, subject or environment")
-    lines = [f"{rid}:{'heldout' if h else 'train'}" for rid, h in zip(store.recording_ids, held, strict=True)]
+    lines = [
+        f"{rid}:{'heldout' if h else 'train' if a else 'unassigned'}"
+        for rid, h, a in zip(store.recording_ids, held, assigned, strict=True)
+    ]
     return SplitAssignment(
-        train=np.flatnonzero(~held),
+        train=np.flatnonzero(~held & assigned),
         heldout=np.flatnonzero(held),
         by=by,
         hash=_hash_lines(lines + [f"by={by}"]),

@@ -143,6 +143,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     store, split, fill = prepare_data(cfg)
     text_table = torch.from_numpy(encode_prompts(cfg, store.prompts)).to(device)
     starts = store.window_starts(split.train, min_future=1)
+    if len(starts) == 0:
+        raise ValueError(f"{cfg.data_dir}: the training recordings have no window with a future frame")
     train_vis = store.visible[np.isin(store.frame_rec, split.train)]
     train_j = store.joints[np.isin(store.frame_rec, split.train)][train_vis]
     state_std = float(train_j.std()) if len(train_j) else 0.1
