@@ -33,6 +33,7 @@ lint: setup
 bench: setup
 	mkdir -p bench/results
 	$(PY) bench/ingest.py --json bench/results/ingest.json
+	$(PY) bench/detect.py --json bench/results/detect.json
 
 compose-check: setup
 	$(VENV)/bin/docker-compose -f docker-compose.yml config --quiet

@@ -179,7 +179,9 @@ def demo_config(data_dir: Path, sample_dirs: dict[str, Path]):
                 SourceRoot(reader="openego_release", root=str(release.resolve()))
             )
     for name, d in sample_dirs.items():
-        sources.setdefault(name, []).append(SourceRoot(reader=name, root=str(d.resolve())))
+        # The HOI4D sample ships a synthetic MANO-structured model (real MANO files are licensed).
+        options = {"mano_model_dir": str((d / "mano").resolve())} if name == "hoi4d" and (d / "mano").exists() else {}
+        sources.setdefault(name, []).append(SourceRoot(reader=name, root=str(d.resolve()), options=options))
     return PlatformConfig(data_dir=str(data_dir), sources=sources)
 
 
