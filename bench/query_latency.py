@@ -549,12 +549,15 @@ def main() -> None:
             for fmt in ("json", "arrow"):
                 paths = [f"/v1/clips/{c}/joints?format={fmt}" for c in clip_ids]
                 lat, resp = timed(client, paths, args.repeats)
-                frames = resp[0].json()["frames"] if fmt == "json" else None
+                if fmt == "json":
+                    n_frames = len(resp[0].json()["frames"])
+                else:
+                    n_frames = pa.ipc.open_stream(resp[0].content).read_all().num_rows
                 results[f"joints_10s_{fmt}"] = {
                     "p50_ms": round(float(np.percentile(lat, 50)), 2),
                     "p99_ms": round(float(np.percentile(lat, 99)), 2),
                     "requests": len(lat),
-                    "results": len(frames) if frames is not None else 301,
+                    "results": n_frames,
                     "bytes": len(resp[0].content),
                 }
 
@@ -571,8 +574,9 @@ def main() -> None:
         for kind, (key, plist) in kinds.items():
             allowed = allowed_com if key == key_com else allowed_all
             t0 = time.perf_counter()
-            naive_query(root, plist[0], allowed, 50)
-            dt = (time.perf_counter() - t0) * 1e3
+            for p in plist:  # every query of the kind, like the API's mix
+                naive_query(root, p, allowed, 50)
+            dt = (time.perf_counter() - t0) * 1e3 / len(plist)
             per_demo.append(dt / n_sub)
             results[kind]["naive_ms"] = round(dt * scale, 1)
             results[kind]["naive_subset_ms"] = round(dt, 1)
