@@ -51,7 +51,22 @@ def test_ingest_the_real_release_sample_then_query_it(tmp_path):
 def test_samples_write_and_ingest_a_native_layout_source(tmp_path):
     run("samples", "write", "openego_release", str(tmp_path / "rel"), "--num-recordings", "1")
     demos = sorted((tmp_path / "rel").glob("*/demo_0000/annotation.json"))
-    assert len(demos) == 6 and json.loads(demos[0].read_text())["actions"]
+    assert len(demos) == 5 and json.loads(demos[0].read_text())["actions"]
+    episodes = sorted((tmp_path / "rel" / "EgoDex").rglob("*.hdf5"))  # EgoDex stays native in the release
+    assert len(episodes) == 1
+    data_dir = tmp_path / "wh"
+    run(
+        "ingest",
+        "--source",
+        "egodex",
+        "--root",
+        str(tmp_path / "rel" / "EgoDex"),
+        "--data-dir",
+        str(data_dir),
+    )
+    con = duckdb.connect(str(data_dir / "openego.duckdb"), read_only=True)
+    (rid,) = con.execute("select recording_id from recordings").fetchone()
+    assert rid.startswith("egodex/") and con.execute("select count(*) from hand_frames").fetchone()[0] > 0
 
 
 def test_bad_arguments_give_clear_errors(tmp_path):

@@ -12,16 +12,17 @@ REPO = Path(__file__).resolve().parent.parent
 COMPOSE = shutil.which("docker-compose", path=str(Path(sys.executable).parent))
 
 
-def _config(path: Path):
-    return subprocess.run(
+def _problems(path: Path) -> str:
+    """What `config --quiet` says is wrong ('' when valid); compose-go may exit 0 yet print an error."""
+    p = subprocess.run(
         [COMPOSE, "-f", str(path), "config", "--quiet"], capture_output=True, text=True, timeout=60
     )
+    return f"exit {p.returncode}: {p.stderr}" if p.returncode or p.stderr.strip() else ""
 
 
 @pytest.mark.skipif(COMPOSE is None, reason="compose-go (dev extra) is not installed")
 def test_compose_file_is_valid_and_has_the_stack():
-    p = _config(REPO / "docker-compose.yml")
-    assert p.returncode == 0, p.stderr
+    assert _problems(REPO / "docker-compose.yml") == ""
     services = yaml.safe_load((REPO / "docker-compose.yml").read_text())["services"]
     assert {"postgres", "dagster-webserver", "dagster-daemon", "api"} <= set(services)
     assert services["dagster-daemon"]["command"][:2] == ["dagster-daemon", "run"]
@@ -38,4 +39,4 @@ def test_compose_validation_rejects_a_broken_file(tmp_path):
         .replace("condition: service_healthy", "condition: sometimes", 1)
     )
     broken.write_text(text)
-    assert _config(broken).returncode != 0
+    assert "condition" in _problems(broken)
