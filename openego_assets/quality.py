@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from openego_assets import warehouse
 from openego_assets.transforms.skeleton import bone_length_cv
@@ -26,8 +25,8 @@ class CheckOutcome:
 
 def check_visible_joints_finite(frames: pa.Table) -> CheckOutcome:
     bad = 0
+    f = warehouse.hand_frames_from_arrow(frames)
     for hand in ("left", "right"):
-        f = warehouse.hand_frames_from_arrow(frames)
         j, v = f.joints(hand), f.visible(hand)
         bad += int((v & ~np.isfinite(j).all(-1)).sum())
     return CheckOutcome(bad == 0, f"{bad} visible joints are not finite", {"bad_joints": bad})
@@ -50,12 +49,14 @@ def check_bone_lengths_stable(frames: pa.Table, source: str) -> CheckOutcome:
     """Per recording and hand, the largest coefficient of variation of a bone length."""
     limit = BONE_CV_LIMIT.get(source, DEFAULT_BONE_CV_LIMIT)
     worst, worst_id = 0.0, None
-    ids = frames.column("recording_id")
-    for rid in pc.unique(ids).to_pylist():
-        sub = frames.filter(pc.equal(ids, rid))
-        f = warehouse.hand_frames_from_arrow(sub)
+    # Decode once and group in numpy: Arrow's filter/take on nested fixed-size lists is not trusted
+    # (pyarrow 26 returns garbage for sliced inputs).
+    f = warehouse.hand_frames_from_arrow(frames)
+    ids = np.asarray(frames.column("recording_id").to_pylist(), dtype=object)
+    for rid in dict.fromkeys(ids.tolist()):
+        sel = ids == rid
         for hand in ("left", "right"):
-            cv = bone_length_cv(f.joints(hand), f.visible(hand))
+            cv = bone_length_cv(f.joints(hand)[sel], f.visible(hand)[sel])
             if cv > worst:
                 worst, worst_id = cv, f"{rid} ({hand})"
     return CheckOutcome(

@@ -180,7 +180,11 @@ def demo_config(data_dir: Path, sample_dirs: dict[str, Path]):
             )
     for name, d in sample_dirs.items():
         # The HOI4D sample ships a synthetic MANO-structured model (real MANO files are licensed).
-        options = {"mano_model_dir": str((d / "mano").resolve())} if name == "hoi4d" and (d / "mano").exists() else {}
+        options = (
+            {"mano_model_dir": str((d / "mano").resolve())}
+            if name == "hoi4d" and (d / "mano").exists()
+            else {}
+        )
         sources.setdefault(name, []).append(SourceRoot(reader=name, root=str(d.resolve()), options=options))
     return PlatformConfig(data_dir=str(data_dir), sources=sources)
 
@@ -191,6 +195,7 @@ def demo(
     seed: int = 0,
     fresh: Annotated[bool, typer.Option(help="Delete the data dir first.")] = True,
     train: Annotated[bool, typer.Option(help="Train and evaluate the policy too.")] = True,
+    release_demos: Annotated[int, typer.Option(help="Demos per benchmark in the release sample.")] = 8,
 ) -> None:
     """Write the embedded samples, materialize every asset through Dagster, print a summary."""
     from openego_assets.samples import available_writers, write_samples
@@ -209,7 +214,10 @@ def demo(
         for name in writers:
             status.update(f"writing the {name} sample")
             d = data_dir / "samples" / name
-            truths = write_samples(name, d, seed=seed)
+            # The release sample is the policy's main training data: enough demos per benchmark that
+            # the 10% held out is more than a handful of recordings.
+            kwargs = {"num_recordings": release_demos} if name == "openego_release" else {}
+            truths = write_samples(name, d, seed=seed, **kwargs)
             sample_dirs[name] = d
             console.print(
                 f"  sample {name}: {len(truths)} recordings, {sum(t.recording.num_frames for t in truths)} frames → {d}"
