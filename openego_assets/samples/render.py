@@ -204,6 +204,16 @@ def raycast_hands(
     return depth, color, mask
 
 
+def _table_with_objects(
+    K: np.ndarray, width: int, height: int, objects: dict[str, np.ndarray] | None
+) -> np.ndarray:
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = TABLE
+    for name, pos in (objects or {}).items():
+        draw_object(img, name, pos, K)
+    return img
+
+
 def render_rgbd(
     K: np.ndarray,
     width: int,
@@ -218,10 +228,7 @@ def render_rgbd(
     The depth is the hands' surface over a fronto-parallel table at `table_depth_m` (objects are
     drawn flat on the table and are not in the depth map).
     """
-    img = np.empty((height, width, 3), np.uint8)
-    img[:] = TABLE
-    for name, pos in (objects or {}).items():
-        draw_object(img, name, pos, K)
+    img = _table_with_objects(K, width, height, objects)
     hands = [
         (np.asarray(j, np.float64), SKIN[h], h)
         for h, j in (("left", left), ("right", right))
@@ -263,10 +270,7 @@ def render_flat_frame(
     objects: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Fast 2D drawing: table, objects, then the hands, the nearer hand last."""
-    img = np.empty((height, width, 3), np.uint8)
-    img[:] = TABLE
-    for name, pos in (objects or {}).items():
-        draw_object(img, name, pos, K)
+    img = _table_with_objects(K, width, height, objects)
     hands = [(h, np.asarray(j)) for h, j in (("left", left), ("right", right)) if j is not None]
     hands.sort(key=lambda hj: -float(np.nanmean(hj[1][:, 2])))
     for h, j in hands:
