@@ -27,6 +27,18 @@ from schemas.tables import TABLES, UNPARTITIONED
 SQL_DIR = Path(__file__).resolve().parent.parent / "sql"
 HAND_FRAMES_ROW_GROUP = 16_384  # ~10 MB: a recording spans one or two row groups
 PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, write_statistics=True)
+# hand_frames is 99% float joints: dictionary-encoding or min/max statistics of floats only cost time
+# (2.3x slower writes, measured), and byte-stream-split floats compress ~20% smaller.
+_JOINT_LEAVES = [f"{h}_joints.list.element.list.element" for h in ("left", "right")]
+TABLE_PARQUET_OPTIONS = {
+    "hand_frames": dict(
+        compression="zstd",
+        compression_level=3,
+        use_dictionary=["recording_id"],
+        write_statistics=["recording_id", "frame_index", "t_s"],
+        use_byte_stream_split=_JOINT_LEAVES,
+    )
+}
 
 
 def warehouse_dir(data_dir: str | Path) -> Path:
@@ -63,6 +75,7 @@ class PartitionWriter:
         self, data_dir: str | Path, table: str, source: str | None, *, row_group_size: int | None = None
     ):
         self.schema = TABLES[table]
+        self.parquet_options = TABLE_PARQUET_OPTIONS.get(table, PARQUET_OPTIONS)
         if source is None and table not in UNPARTITIONED:
             raise ValueError(f"table {table} is partitioned by source")
         base = table_dir(data_dir, table)
@@ -79,7 +92,7 @@ class PartitionWriter:
         if table.num_rows == 0 and self.parts > 0:
             return
         path = self.tmp / f"part-{self.parts:05d}.parquet"
-        pq.write_table(table, path, row_group_size=self.row_group_size, **PARQUET_OPTIONS)
+        pq.write_table(table, path, row_group_size=self.row_group_size, **self.parquet_options)
         self.parts += 1
         self.rows += table.num_rows
 
