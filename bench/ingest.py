@@ -59,10 +59,15 @@ def bench_reader(name: str, recordings: int, duration: float, repeats: int = 3) 
         frames = sum(len(d.frames) for d in datas)
         tables = [warehouse.hand_frames_to_arrow(d.recording_id, d.frames) for d in datas]
         t0 = time.process_time()
-        with warehouse.partition_writer(tmp / "wh", "hand_frames", "bench", row_group_size=warehouse.HAND_FRAMES_ROW_GROUP) as w:
+        with warehouse.partition_writer(
+            tmp / "wh", "hand_frames", "bench", row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
+        ) as w:
             w.write(pa.concat_tables(tables))
         write_s = time.process_time() - t0
-        size = sum(p.stat().st_size for p in warehouse.partition_dir(tmp / "wh", "hand_frames", "bench").glob("*.parquet"))
+        size = sum(
+            p.stat().st_size
+            for p in warehouse.partition_dir(tmp / "wh", "hand_frames", "bench").glob("*.parquet")
+        )
         row = {
             "recordings": len(refs),
             "frames": frames,
@@ -77,7 +82,12 @@ def bench_reader(name: str, recordings: int, duration: float, repeats: int = 3) 
             for _ in range(repeats):
                 for f in files:
                     with h5py.File(f, "r") as h:
-                        h["left_hand"][()], h["right_hand"][()], h["left_hand_visibility"][()], h["right_hand_visibility"][()]
+                        (
+                            h["left_hand"][()],
+                            h["right_hand"][()],
+                            h["left_hand_visibility"][()],
+                            h["right_hand_visibility"][()],
+                        )
             raw = (time.process_time() - t0) / repeats
             row["raw_h5py_frames_per_s"] = frames / raw
             row["fraction_of_raw_h5py"] = row["frames_per_s"] / row["raw_h5py_frames_per_s"]
@@ -103,18 +113,25 @@ def main() -> None:
             continue
         results[name] = bench_reader(name, args.recordings, args.duration)
         r = results[name]
-        print(f"{name:16s} {r['frames']:7d} frames  {r['frames_per_s']:>10,.0f} frames/s/core  "
-              f"write {r['write_frames_per_s']:>10,.0f} frames/s  {r['bytes_per_frame']:6.1f} B/frame", flush=True)
+        print(
+            f"{name:16s} {r['frames']:7d} frames  {r['frames_per_s']:>10,.0f} frames/s/core  "
+            f"write {r['write_frames_per_s']:>10,.0f} frames/s  {r['bytes_per_frame']:6.1f} B/frame",
+            flush=True,
+        )
     print()
     print("| reader | frames | frames/s per core | warehouse write frames/s | read/write | bytes/frame |")
     print("|---|---:|---:|---:|---:|---:|")
     for name, r in results.items():
-        print(f"| {name} | {r['frames']} | {r['frames_per_s']:,.0f} | {r['write_frames_per_s']:,.0f} | "
-              f"{r['read_to_write_ratio']:.2f} | {r['bytes_per_frame']:.1f} |")
+        print(
+            f"| {name} | {r['frames']} | {r['frames_per_s']:,.0f} | {r['write_frames_per_s']:,.0f} | "
+            f"{r['read_to_write_ratio']:.2f} | {r['bytes_per_frame']:.1f} |"
+        )
     if "openego_release" in results:
         r = results["openego_release"]
-        print(f"\nrelease reader at {r['fraction_of_raw_h5py']:.0%} of bare h5py reads "
-              f"({r['raw_h5py_frames_per_s']:,.0f} frames/s), same files, same run")
+        print(
+            f"\nrelease reader at {r['fraction_of_raw_h5py']:.0%} of bare h5py reads "
+            f"({r['raw_h5py_frames_per_s']:,.0f} frames/s), same files, same run"
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2))

@@ -100,7 +100,10 @@ def test_dagster_loads_the_code_location_like_the_ui_does():
 
     dagster = str(Path(sys.executable).parent / "dagster")
     p = subprocess.run(
-        [dagster, "definitions", "validate", "-m", "orchestration.definitions"], capture_output=True, text=True, timeout=300
+        [dagster, "definitions", "validate", "-m", "orchestration.definitions"],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert p.returncode == 0, p.stdout + p.stderr
     assert "Validation successful" in p.stdout + p.stderr

@@ -190,7 +190,9 @@ def generate_recording(
     grasp_offset = {}
     for h in ("left", "right"):
         g = np.array([0.85])
-        tips = np.einsum("tij,tkj->tki", hand_orientation(np.zeros(1), 0.15 * g - 0.05), hand_local_joints(g, scale, h))
+        tips = np.einsum(
+            "tij,tkj->tki", hand_orientation(np.zeros(1), 0.15 * g - 0.05), hand_local_joints(g, scale, h)
+        )
         grasp_offset[h] = tips[0, [4, 8, 12]].mean(axis=0)  # thumb, index and middle tips
 
     k = num_primitives or int(rng.integers(2, 9))
