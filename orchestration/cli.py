@@ -228,6 +228,8 @@ def demo(
     if train:
         _train_demo(data_dir)
     console.print(_summary(data_dir))
+    if train:
+        _print_metrics(data_dir)
     console.print(f"done in {time.time() - t0:.0f} s. Look at it:")
     console.print(f'  duckdb {data_dir}/openego.duckdb -c "select * from recording_overview limit 10"')
     console.print(
@@ -245,6 +247,31 @@ def _train_demo(data_dir: Path) -> None:
     _quiet_dagster()
     with console.status("training the policy and evaluating it (policy_model → evaluation_metrics)"):
         materialize_training(data_dir)
+
+
+def _print_metrics(data_dir: Path) -> None:
+    """The held-out metrics of the demo's policy and baselines, and where the plot is."""
+    from openego_assets import warehouse
+
+    con = warehouse.connect(data_dir)
+    try:
+        rows = con.execute(
+            "SELECT model_id, horizon, aed, fed, dtw, n_windows FROM evaluation_metrics "
+            "WHERE source IS NULL ORDER BY horizon, model_id"
+        ).fetchall()
+    finally:
+        con.close()
+    if not rows:
+        return
+    t = Table(title="held-out evaluation (15 fps; meters)")
+    for c in ("model", "horizon", "AED", "FED", "DTW", "windows"):
+        t.add_column(c, justify="left" if c == "model" else "right")
+    for m, h, a, f, d, n in rows:
+        t.add_row(m, str(h), f"{a:.4f}", f"{f:.4f}", f"{d:.3f}", str(n))
+    console.print(t)
+    plots = sorted((data_dir / "models").glob("*/metrics.png"), key=lambda p: p.stat().st_mtime)
+    if plots:
+        console.print(f"  metrics plot: {plots[-1]}")
 
 
 def _register_subcommands() -> None:
