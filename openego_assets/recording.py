@@ -30,6 +30,28 @@ class HandFrames:
         return int(self.t_s.shape[0])
 
     @classmethod
+    def from_full(
+        cls,
+        t_s: np.ndarray,
+        joints: dict[str, np.ndarray],
+        visible: dict[str, np.ndarray],
+        source_ts_ns: np.ndarray | None = None,
+    ) -> HandFrames:
+        """Frames from complete joints {hand: (T, 21, 3)} and masks: invisible joints become NaN."""
+        masked = {
+            h: np.where(visible[h][..., None], joints[h], np.nan).astype(np.float32)
+            for h in ("left", "right")
+        }
+        return cls(
+            t_s=np.asarray(t_s, np.float64),
+            left_joints=masked["left"],
+            right_joints=masked["right"],
+            left_visible=np.asarray(visible["left"], bool),
+            right_visible=np.asarray(visible["right"], bool),
+            source_ts_ns=None if source_ts_ns is None else np.asarray(source_ts_ns, np.int64),
+        )
+
+    @classmethod
     def empty(cls, num_frames: int, fps: float) -> HandFrames:
         nan = np.full((num_frames, NUM_JOINTS, 3), np.nan, np.float32)
         off = np.zeros((num_frames, NUM_JOINTS), bool)

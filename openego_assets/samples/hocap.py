@@ -210,13 +210,7 @@ def write_sequence(root: Path, spec: tuple, seed: int, duration_s: float, world_
     tmp.rename(final)
 
     vis = {h: np.repeat((present[h] & pv_ok)[:, None], 21, axis=1) for h in ("left", "right")}
-    frames = HandFrames(
-        t_s=truth.frames.t_s,
-        left_joints=np.where(vis["left"][..., None], full_cam["left"], np.nan).astype(np.float32),
-        right_joints=np.where(vis["right"][..., None], full_cam["right"], np.nan).astype(np.float32),
-        left_visible=vis["left"],
-        right_visible=vis["right"],
-    )
+    frames = HandFrames.from_full(truth.frames.t_s, full_cam, vis)
     K = PV_K
     rec = truth.recording.model_copy(
         update={

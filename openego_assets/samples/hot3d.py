@@ -473,14 +473,7 @@ def write_sequence(
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
 
-    frames = HandFrames(
-        t_s=(rgb_ts - rgb_ts[0]) / 1e9,
-        left_joints=np.where(vis["left"][..., None], full_cam["left"], np.nan).astype(np.float32),
-        right_joints=np.where(vis["right"][..., None], full_cam["right"], np.nan).astype(np.float32),
-        left_visible=vis["left"],
-        right_visible=vis["right"],
-        source_ts_ns=rgb_ts.astype(np.int64),
-    )
+    frames = HandFrames.from_full((rgb_ts - rgb_ts[0]) / 1e9, full_cam, vis, source_ts_ns=rgb_ts)
     K = fisheye.pinhole_intrinsics(cam_model)
     rec = truth.recording.model_copy(
         update={
@@ -679,14 +672,7 @@ def write_clip(
             )
     tmp.replace(final)
 
-    frames = HandFrames(
-        t_s=(rgb_ts - rgb_ts[0]) / 1e9,
-        left_joints=np.where(vis["left"][..., None], full_cam["left"], np.nan).astype(np.float32),
-        right_joints=np.where(vis["right"][..., None], full_cam["right"], np.nan).astype(np.float32),
-        left_visible=vis["left"],
-        right_visible=vis["right"],
-        source_ts_ns=rgb_ts.astype(np.int64),
-    )
+    frames = HandFrames.from_full((rgb_ts - rgb_ts[0]) / 1e9, full_cam, vis, source_ts_ns=rgb_ts)
     K = fisheye.pinhole_intrinsics(cam_model)
     rec = truth.recording.model_copy(
         update={

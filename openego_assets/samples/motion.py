@@ -337,18 +337,7 @@ def generate_recording(
             vis[:] = False
         visible[h] = vis
 
-    def masked(h: str) -> np.ndarray:
-        j = cam_full[h].astype(np.float32).copy()
-        j[~visible[h]] = np.nan
-        return j
-
-    frames = HandFrames(
-        t_s=t.astype(np.float64),
-        left_joints=masked("left"),
-        right_joints=masked("right"),
-        left_visible=visible["left"],
-        right_visible=visible["right"],
-    )
+    frames = HandFrames.from_full(t, cam_full, visible)
     rec = Recording(
         recording_id=rid,
         source=source,

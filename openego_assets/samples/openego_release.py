@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from openego_assets.recording import RecordingData
+from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.render import render_recording_video
 from schemas.joints import JOINT_NAMES
@@ -113,16 +113,8 @@ def encode_demo(
     if video:
         render_recording_video(truth, demo_dir / "video.mp4")
     # The truth as encoded: what a correct reader must return.
-    encoded = {}
-    for side, (arr, _, joint_vis) in hands.items():
-        j = np.where(joint_vis[..., None], arr, np.nan).astype(np.float32)
-        encoded[side] = (j, joint_vis)
-    frames = type(fr)(
-        t_s=fr.t_s,
-        left_joints=encoded["left"][0],
-        right_joints=encoded["right"][0],
-        left_visible=encoded["left"][1],
-        right_visible=encoded["right"][1],
+    frames = HandFrames.from_full(
+        fr.t_s, {s: arr for s, (arr, _, _) in hands.items()}, {s: vis for s, (_, _, vis) in hands.items()}
     )
     rec_out = rec.model_copy(
         update={
