@@ -29,10 +29,11 @@ def serve(
     import uvicorn
 
     from api.main import create_app
+    from api.server import uvicorn_config
     from api.settings import ApiSettings
 
-    app = create_app(ApiSettings(data_dir=data_dir, host=host, port=port))
-    uvicorn.run(app, host=host, port=port, log_level="warning")
+    settings = ApiSettings(data_dir=data_dir, host=host, port=port)
+    uvicorn.Server(uvicorn_config(create_app(settings), settings)).run()
 
 
 keys_app = typer.Typer(help="API keys: create, list, revoke", no_args_is_help=True)

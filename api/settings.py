@@ -20,6 +20,9 @@ class ApiSettings(BaseSettings):
     max_limit: int = Field(default=1000, ge=1, le=1000, description="largest page a client may ask for")
     duckdb_memory_limit: str = Field(default="1GB", description="per-server DuckDB memory cap")
     duckdb_threads: int = Field(default=2, ge=1)
+    keep_alive_s: int = Field(
+        default=75, ge=1, description="seconds an idle HTTP connection is kept open (uvicorn's is 5)"
+    )
     index_check_interval_s: float = Field(
         default=5.0, ge=0.0, description="how often the server looks for a changed warehouse"
     )

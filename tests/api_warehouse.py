@@ -59,14 +59,15 @@ class LiveServer:
 
         import uvicorn
 
+        from api.server import uvicorn_config
+
         sock = socket.socket()
         sock.bind(("127.0.0.1", 0))
         self.port = sock.getsockname()[1]
         sock.close()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.server = uvicorn.Server(
-            uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")
-        )
+        settings = app.state.service.settings.model_copy(update={"host": "127.0.0.1"})
+        self.server = uvicorn.Server(uvicorn_config(app, settings, port=self.port))
 
     def __enter__(self) -> LiveServer:
         import threading
