@@ -139,7 +139,10 @@ def stage_source(
     """Read a source; write `recordings` and `quarantine`; stage frames and primitives."""
     result = StageResult(source)
     stage = staging_dir(data_dir)
-    frames_w = warehouse.PartitionWriter(stage, "hand_frames", source)
+    # Staged exactly as published (sorted, same row groups) so that publishing is a link, not a rewrite.
+    frames_w = warehouse.PartitionWriter(
+        stage, "hand_frames", source, row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
+    )
     prims_w = warehouse.PartitionWriter(stage, "primitives", source)
     rec_rows: list[dict] = []
     prim_rows: list[dict] = []
@@ -186,14 +189,48 @@ def _staged_files(data_dir: str | Path, table: str, source: str) -> list[Path]:
 
 
 def publish_hand_frames(data_dir: str | Path, source: str) -> int:
-    """Staged frames -> `hand_frames`, sorted by (recording_id, frame_index), row groups of ~16k rows."""
+    """Staged frames -> `hand_frames`, sorted by (recording_id, frame_index), row groups of ~16k rows.
+
+    `stage_source` writes the frames in that order already; then the staged files become the
+    partition as they are (checked, not assumed). Otherwise they are sorted and rewritten.
+    """
+    files = _staged_files(data_dir, "hand_frames", source)
+    if _frames_sorted(files):
+        return warehouse.publish_files(data_dir, "hand_frames", source, files)
     with warehouse.partition_writer(
         data_dir, "hand_frames", source, row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
     ) as w:
-        for f in _staged_files(data_dir, "hand_frames", source):
+        for f in files:
             t = pq.read_table(f, schema=TABLES["hand_frames"])
             w.write(t.sort_by([("recording_id", "ascending"), ("frame_index", "ascending")]))
     return w.rows
+
+
+def _frames_sorted(files: list[Path]) -> bool:
+    """Whether the files' rows, in file order, are strictly increasing in (recording_id, frame_index)."""
+    last: tuple[str, int] | None = None
+    for f in files:
+        meta = pq.read_metadata(f)
+        if meta.num_row_groups and meta.row_group(0).num_rows > warehouse.HAND_FRAMES_ROW_GROUP:
+            return False  # staged by an older version with other row groups: rewrite
+        t = pq.read_table(f, columns=["recording_id", "frame_index"])
+        if t.num_rows == 0:
+            continue
+        rid = t["recording_id"].combine_chunks()
+        if isinstance(rid.type, pa.DictionaryType):
+            rid = rid.dictionary_decode()
+        fi = t["frame_index"].combine_chunks()
+        if t.num_rows > 1:
+            a, b = rid[:-1], rid[1:]
+            same = pc.equal(a, b)
+            ok = pc.and_(pc.less_equal(a, b), pc.or_(pc.invert(same), pc.less(fi[:-1], fi[1:])))
+            if not pc.all(ok).as_py():
+                return False
+        first = (rid[0].as_py(), fi[0].as_py())
+        if last is not None and first <= last:
+            return False
+        last = (rid[-1].as_py(), fi[-1].as_py())
+    return True
 
 
 def publish_primitives(data_dir: str | Path, source: str) -> int:

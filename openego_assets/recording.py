@@ -84,7 +84,9 @@ class HandFrames:
             raise ReaderError(file, "frame times are not strictly increasing")
         for hand in ("left", "right"):
             j, v = self.joints(hand), self.visible(hand)
-            bad = v & ~np.isfinite(j).all(axis=-1)
+            # x + y + z is non-finite iff a coordinate is (joints are meters: no overflow); three
+            # (T,21) views instead of a reduction over a trailing axis of 3, which is ~10x slower
+            bad = v & ~np.isfinite(j[..., 0] + j[..., 1] + j[..., 2])
             if bad.any():
                 f, k = np.argwhere(bad)[0]
                 raise ReaderError(file, f"{hand} joint {k} of frame {f} is marked visible but is not finite")

@@ -28,12 +28,13 @@ SQL_DIR = Path(__file__).resolve().parent.parent / "sql"
 HAND_FRAMES_ROW_GROUP = 16_384  # ~10 MB: a recording spans one or two row groups
 PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, write_statistics=True)
 # hand_frames is 99% float joints: dictionary-encoding or min/max statistics of floats only cost time
-# (2.3x slower writes, measured), and byte-stream-split floats compress ~20% smaller.
+# (2.3x slower writes, measured), and byte-stream-split floats compress ~20% smaller. zstd level 1
+# writes ~20% faster than level 3 for 1% more bytes (241 vs 239 B/frame, measured).
 _JOINT_LEAVES = [f"{h}_joints.list.element.list.element" for h in ("left", "right")]
 TABLE_PARQUET_OPTIONS = {
     "hand_frames": dict(
         compression="zstd",
-        compression_level=3,
+        compression_level=1,
         use_dictionary=["recording_id"],
         write_statistics=["recording_id", "frame_index", "t_s"],
         use_byte_stream_split=_JOINT_LEAVES,
@@ -121,6 +122,35 @@ def partition_writer(
     w.commit()
 
 
+def publish_files(data_dir: str | Path, table: str, source: str, files: list[Path]) -> int:
+    """Make finished Parquet files (of `table`'s schema) the partition, as hard links (copies
+    across file systems), swapped in atomically; returns the row count."""
+    schema = TABLES[table]
+    base = table_dir(data_dir, table)
+    base.parent.mkdir(parents=True, exist_ok=True)
+    tmp = base.parent / f".tmp-{table}-{source}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir(parents=True)
+    rows = 0
+    try:
+        for i, f in enumerate(files):
+            meta = pq.read_metadata(f)
+            if not meta.schema.to_arrow_schema().equals(schema, check_metadata=False):
+                raise ValueError(f"{f}: schema differs from the {table} table's")
+            rows += meta.num_rows
+            dest = tmp / f"part-{i:05d}.parquet"
+            try:
+                os.link(f, dest)
+            except OSError:
+                shutil.copy2(f, dest)
+        final = partition_dir(data_dir, table, source)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_swap(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return rows
+
+
 def write_partition(
     data_dir: str | Path, table: str, source: str | None, rows: pa.Table | Iterable[pa.Table]
 ) -> int:
@@ -165,7 +195,7 @@ def hand_frames_to_arrow(recording_id: str, frames: HandFrames) -> pa.Table:
     ts = frames.source_ts_ns
     return pa.Table.from_arrays(
         [
-            pa.array(np.full(n, recording_id, object), pa.string()) if n else pa.array([], pa.string()),
+            pa.repeat(pa.scalar(recording_id, pa.string()), n),
             pa.array(np.arange(n, dtype=np.int32)),
             pa.array(np.asarray(frames.t_s, np.float64)),
             pa.array(ts.astype(np.int64), pa.int64()) if ts is not None else pa.nulls(n, pa.int64()),

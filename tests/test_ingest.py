@@ -113,6 +113,34 @@ def test_hand_frames_sorted_with_row_group_statistics(release_copy, tmp_path):
     assert stats is not None and stats.has_min_max
 
 
+def test_publish_links_sorted_staging_and_rewrites_unsorted(release_copy, tmp_path):
+    """Sorted staged frames become the partition as they are (same inode, no re-encode); staged
+    files out of order are sorted and rewritten, never published as they are."""
+    root, _ = release_copy
+    data_dir = tmp_path / "wh"
+    ingest.stage_source(data_dir, "holoassist", [SourceRoot(reader="openego_release", root=str(root))])
+    staged = sorted(
+        warehouse.partition_dir(ingest.staging_dir(data_dir), "hand_frames", "holoassist").glob("*")
+    )
+    rows = ingest.publish_hand_frames(data_dir, "holoassist")
+    published = sorted(warehouse.partition_dir(data_dir, "hand_frames", "holoassist").glob("*.parquet"))
+    assert [p.stat().st_ino for p in published] == [p.stat().st_ino for p in staged]
+    assert rows == sum(pq.read_metadata(p).num_rows for p in published) > 0
+
+    # Reverse the staged rows: publishing must sort them.
+    t = pq.read_table(staged[0])
+    reversed_t = t.take(np.arange(t.num_rows)[::-1].copy())
+    staged[0].unlink()
+    pq.write_table(reversed_t, staged[0])
+    ingest.publish_hand_frames(data_dir, "holoassist")
+    out = warehouse.read_table(data_dir, "hand_frames", ["holoassist"])
+    keys = list(zip(out["recording_id"].to_pylist(), out["frame_index"].to_pylist(), strict=True))
+    assert keys == sorted(keys) and len(keys) == t.num_rows
+    got = np.asarray(out["left_joints"].combine_chunks().flatten().flatten())
+    want = np.asarray(t["left_joints"].combine_chunks().flatten().flatten())
+    assert np.array_equal(got, want, equal_nan=True)  # same rows, same order as before reversing
+
+
 def test_splits_are_deterministic_disjoint_and_about_ten_percent():
     import pyarrow as pa
 

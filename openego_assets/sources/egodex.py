@@ -10,8 +10,10 @@ Facts and doubts: docs/sources/egodex.md.
 from __future__ import annotations
 
 import json
+import math
 import mmap
 import os
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -20,6 +22,7 @@ import h5py
 import numpy as np
 
 from openego_assets.errors import ReaderError
+from openego_assets.hdf5_layout import H5Layout, Unsupported
 from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
@@ -204,6 +207,13 @@ class EgoDexReader:
     def read(self, ref: RecordingRef) -> RecordingData:
         path = Path(ref.files.get("hdf5", ref.path))
         try:
+            arrays = _read_arrays_direct(path)
+        except _DIRECT_FAILURES:
+            arrays = self._read_arrays_h5py(path)
+        return self._build(ref, path, *arrays)
+
+    def _read_arrays_h5py(self, path: Path):
+        try:
             f = h5py.File(path, "r")
         except OSError as e:
             raise ReaderError(path, f"not a readable HDF5 file (truncated or corrupt?): {e}") from e
@@ -214,12 +224,16 @@ class EgoDexReader:
             raise
         except (OSError, KeyError, ValueError, TypeError) as e:
             raise ReaderError(path, f"could not read HDF5 contents (truncated?): {e}") from e
+        return cam, world, conf, attrs, K
 
+    def _build(self, ref: RecordingRef, path: Path, cam, world, conf, attrs, K) -> RecordingData:
         p_cam = self._to_camera(cam, world)
         # NaN/inf in any coordinate makes the sum non-finite (cheaper than isfinite().all(-1)).
         finite = np.isfinite(p_cam[..., 0] + p_cam[..., 1] + p_cam[..., 2])
         visible = finite if conf is None else finite & (conf > self.confidence_threshold)
-        p_cam[~visible] = np.nan
+        # NaN where invisible, as one (N, 3J) add (a boolean-mask assignment is ~5x slower)
+        nan_or_zero = np.where(visible, np.float32(0), np.float32(np.nan))
+        p_cam.reshape(len(p_cam), -1)[...] += np.repeat(nan_or_zero, 3, axis=1)
 
         n = p_cam.shape[0]
         frames = HandFrames(
@@ -313,7 +327,66 @@ class EgoDexReader:
         r = cam[:, :3, :3].astype(np.float32)
         if self.camera_axes == "arkit":
             r = r @ ARKIT_TO_OPENCV.astype(np.float32)  # the pose becomes T_world_cam(OpenCV)
-        return (world - cam[:, None, :3, 3].astype(np.float32)) @ r
+        n, j, _ = world.shape
+        # (N,126) - tiled (N,126): numpy broadcasting over a trailing axis of 3 is ~10x slower
+        t = np.tile(cam[:, :3, 3].astype(np.float32), j)
+        return (world.reshape(n, 3 * j) - t).reshape(n, j, 3) @ r
+
+
+_F32 = np.dtype("<f4")
+# Whatever the direct parser cannot or will not read goes through libhdf5, which also gives
+# the precise error for a truncated or malformed file.
+_DIRECT_FAILURES = (Unsupported, KeyError, IndexError, ValueError, struct.error, UnicodeDecodeError)
+
+
+_MAP_FROM_BYTES = 4 << 20  # ~900 frames; measured: below, read() is faster, above, mmap
+_TRANSLATION = np.array([3, 7, 11])  # flat indices of [:3, 3] in a row-major 4x4
+_SCALAR = np.array([0])
+
+
+def _gather(buf: bytes, located: list, shape: tuple[int, ...], pick: np.ndarray) -> np.ndarray:
+    """(N, datasets, len(pick)) float32 (squeezed when pick is one value): `pick` elements of each
+    frame's record of every located float32 dataset of `shape`, in one numpy gather."""
+    if any(s != shape or d != _F32 or o % 4 for o, s, d in located):
+        raise Unsupported("a dataset of another shape or dtype, or unaligned")
+    per_frame = math.prod(shape[1:])
+    words = np.array([o for o, _, _ in located], np.int64) // 4
+    # 2-D outer sums: numpy's 3-D broadcast add is ~5x slower here than the gather itself
+    idx = np.add.outer(np.arange(shape[0]) * per_frame, np.add.outer(words, pick).ravel())
+    out = np.take(np.frombuffer(buf, np.float32, len(buf) // 4), idx)
+    return out if len(pick) == 1 else out.reshape(shape[0], len(located), len(pick))
+
+
+def _read_arrays_direct(path: Path):
+    """`_read_arrays` without libhdf5: offsets from the file's own metadata (hdf5_layout)."""
+    try:
+        with open(path, "rb") as fh:
+            if os.fstat(fh.fileno()).st_size < _MAP_FROM_BYTES:
+                buf = fh.read()  # one read beats mapping and faulting in a small file
+            else:
+                # Only the pages of the metadata and of the 43 needed datasets are touched. The
+                # map is freed with its last numpy view (every returned array is a copy), not
+                # closed here: closing while a view is alive raises BufferError.
+                buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError) as e:  # ValueError: an empty file cannot be mapped
+        raise Unsupported(f"cannot map: {e}") from e
+    lay = H5Layout(buf)
+    root = lay.links(lay.root)
+    tf = lay.links(root["transforms"])
+    cam = lay.array(tf["camera"]).astype(np.float64)
+    if cam.ndim != 3 or cam.shape[1:] != (4, 4):
+        raise Unsupported("camera shape")  # h5py path words the error
+    n = cam.shape[0]
+    world = _gather(buf, [lay.locate(tf[name]) for name in HAND_JOINTS], (n, 4, 4), _TRANSLATION)
+    conf = None
+    if "confidences" in root:
+        cg = lay.links(root["confidences"])
+        conf = _gather(buf, [lay.locate(cg[name]) for name in HAND_JOINTS], (n,), _SCALAR)
+    K = lay.array(lay.links(root["camera"])["intrinsic"]).astype(np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise Unsupported("intrinsic")
+    attrs = {k: decode_attr(v) for k, v in lay.attrs(lay.root).items()}
+    return cam, world, conf, attrs, K
 
 
 def _open_dataset(fid: h5py.h5f.FileID, key: str, path: Path) -> h5py.h5d.DatasetID:

@@ -13,12 +13,12 @@ BOTH_RATIO = 0.5  # the quieter hand counts as acting if it moves at least half 
 
 def hand_path_length(frames: HandFrames, hand: str, t_start: float, t_end: float) -> float:
     """Distance the wrist travels between t_start and t_end, over frames where it is visible."""
-    sel = (frames.t_s >= t_start) & (frames.t_s <= t_end)
-    w = frames.joints(hand)[sel, 0]
-    w = w[frames.visible(hand)[sel, 0]]
+    keep = (frames.t_s >= t_start) & (frames.t_s <= t_end) & frames.visible(hand)[:, 0]
+    w = frames.joints(hand)[keep, 0]
     if len(w) < 2:
         return 0.0
-    return float(np.linalg.norm(np.diff(w, axis=0), axis=-1).sum())
+    d = np.diff(w, axis=0)
+    return float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum())
 
 
 def infer_actor(frames: HandFrames, t_start: float, t_end: float) -> str:

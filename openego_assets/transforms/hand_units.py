@@ -12,6 +12,8 @@ from schemas.joints import BONES
 # Every MANO-21 bone of an adult hand is 1.5-10 cm long; the median bone is ~3-4 cm.
 # mm data gives a median of ~35, cm data ~3.5: far outside this range.
 MEDIAN_BONE_RANGE_M = (0.01, 0.12)
+_PARENTS = np.array([p for p, _ in BONES])
+_CHILDREN = np.array([c for _, c in BONES])
 
 
 def median_bone_length_m(joints: np.ndarray, visible: np.ndarray) -> float:
@@ -20,13 +22,15 @@ def median_bone_length_m(joints: np.ndarray, visible: np.ndarray) -> float:
     if len(seen) > 16:  # a sample of frames is enough to tell meters from millimeters
         seen = seen[:: len(seen) // 16 + 1]
     joints, visible = joints[seen], visible[seen]
-    parents = np.array([p for p, _ in BONES])
-    children = np.array([c for _, c in BONES])
-    both = visible[:, parents] & visible[:, children]
-    if not both.any():
+    both = visible[:, _PARENTS] & visible[:, _CHILDREN]
+    d = (joints[:, _CHILDREN] - joints[:, _PARENTS])[both]
+    if not len(d):
         return float("nan")
-    lengths = np.linalg.norm(joints[:, children] - joints[:, parents], axis=-1)
-    return float(np.median(lengths[both]))
+    sq = np.einsum("ij,ij->i", d, d)  # squared lengths: the median commutes with sqrt
+    k = len(sq) // 2
+    part = np.partition(sq, [k - 1, k] if len(sq) % 2 == 0 else [k])
+    mid = part[k] if len(sq) % 2 else np.sqrt(part[k - 1]) / 2 + np.sqrt(part[k]) / 2
+    return float(np.sqrt(mid) if len(sq) % 2 else mid)
 
 
 def check_meters(joints: np.ndarray, visible: np.ndarray, file: str | Path, hand: str) -> None:
