@@ -33,6 +33,7 @@ lint: setup
 bench: setup
 	mkdir -p bench/results
 	$(PY) bench/ingest.py --json bench/results/ingest.json
+	$(PY) bench/read_egodex_holoassist.py --json bench/results/read_egodex_holoassist.json
 	$(PY) bench/detect.py --json bench/results/detect.json
 
 compose-check: setup

@@ -1,8 +1,12 @@
-"""Ingest throughput per reader: frames/s per core (read + canonicalize) and warehouse bytes per frame.
+"""Ingest throughput per reader: frames/s per core (read + canonicalize, and the whole ingest)
+and warehouse bytes per frame.
 
 For each registered reader with a sample writer (the release reader first): write a sample, read it
 (CPU time of this one process = per-core rate), write it to a fresh warehouse partition and measure
-the bytes per frame on disk. Baselines measured in the same run:
+the bytes per frame on disk; then run the ingest itself (`stage_source` + `publish_hand_frames` +
+`publish_primitives`: read, validate, stage, publish) for `ingest_frames_per_s`. Best of 3 each.
+EgoDex is also measured at its average episode length (264 frames: 829 h / 338k episodes at 30 fps),
+row `egodex@264` (200 episodes). Baselines measured in the same run:
 - `write_frames_per_s`: the warehouse write alone, so `read_to_write_ratio` < 1 means the write is not
   the bottleneck;
 - for the release reader, `raw_h5py_frames_per_s`: reading the same joints.hdf5 arrays with bare h5py
@@ -26,9 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import h5py  # noqa: E402
 import pyarrow as pa  # noqa: E402
 
-from openego_assets import warehouse  # noqa: E402
+from openego_assets import ingest, warehouse  # noqa: E402
 from openego_assets.samples import WRITERS, get_writer  # noqa: E402
 from openego_assets.sources import get_reader  # noqa: E402
+from schemas.records import SourceRoot  # noqa: E402
 
 
 def _write_sample(name: str, out: Path, recordings: int, duration: float):
@@ -58,12 +63,24 @@ def bench_reader(name: str, recordings: int, duration: float, repeats: int = 3) 
             best = min(best, time.process_time() - t0)
         frames = sum(len(d.frames) for d in datas)
         tables = [warehouse.hand_frames_to_arrow(d.recording_id, d.frames) for d in datas]
-        t0 = time.process_time()
-        with warehouse.partition_writer(
-            tmp / "wh", "hand_frames", "bench", row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
-        ) as w:
-            w.write(pa.concat_tables(tables))
-        write_s = time.process_time() - t0
+        write_s = float("inf")
+        for _ in range(repeats):
+            t0 = time.process_time()
+            with warehouse.partition_writer(
+                tmp / "wh", "hand_frames", "bench", row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
+            ) as w:
+                w.write(pa.concat_tables(tables))
+            write_s = min(write_s, time.process_time() - t0)
+        sources = sorted({d.recording.source for d in datas})  # the release sample holds several
+        roots = [SourceRoot(reader=name, root=str(tmp / "sample"))]
+        ingest_s = float("inf")
+        for _ in range(repeats if frames / best > 1000 else 1):  # detection sources: once
+            t0 = time.process_time()
+            for source in sources:
+                ingest.stage_source(tmp / "data", source, roots)
+                ingest.publish_hand_frames(tmp / "data", source)
+                ingest.publish_primitives(tmp / "data", source)
+            ingest_s = min(ingest_s, time.process_time() - t0)
         size = sum(
             p.stat().st_size
             for p in warehouse.partition_dir(tmp / "wh", "hand_frames", "bench").glob("*.parquet")
@@ -74,6 +91,7 @@ def bench_reader(name: str, recordings: int, duration: float, repeats: int = 3) 
             "frames_per_s": frames / best,
             "write_frames_per_s": frames / max(write_s, 1e-9),
             "read_to_write_ratio": (frames / best) / (frames / max(write_s, 1e-9)),
+            "ingest_frames_per_s": frames / ingest_s,
             "bytes_per_frame": size / max(frames, 1),
         }
         if name == "openego_release":
@@ -111,20 +129,30 @@ def main() -> None:
         except (ImportError, AttributeError) as e:
             print(f"skip {name}: {e}", file=sys.stderr)
             continue
-        results[name] = bench_reader(name, args.recordings, args.duration)
-        r = results[name]
-        print(
-            f"{name:16s} {r['frames']:7d} frames  {r['frames_per_s']:>10,.0f} frames/s/core  "
-            f"write {r['write_frames_per_s']:>10,.0f} frames/s  {r['bytes_per_frame']:6.1f} B/frame",
-            flush=True,
-        )
+        runs = [(name, args.recordings, args.duration)]
+        if name == "egodex":
+            # EgoDex's mean episode, and enough of them to amortize the per-partition files
+            # (~10 ms a source), as a real shard of thousands of episodes does
+            runs.append(("egodex@264", 200, 8.8))
+        for label, recordings, duration in runs:
+            results[label] = bench_reader(name, recordings, duration)
+            r = results[label]
+            print(
+                f"{label:16s} {r['frames']:7d} frames  {r['frames_per_s']:>10,.0f} frames/s/core  "
+                f"ingest {r['ingest_frames_per_s']:>10,.0f}  write {r['write_frames_per_s']:>10,.0f} "
+                f"frames/s  {r['bytes_per_frame']:6.1f} B/frame",
+                flush=True,
+            )
     print()
-    print("| reader | frames | frames/s per core | warehouse write frames/s | read/write | bytes/frame |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print(
+        "| reader | frames | read frames/s per core | ingest frames/s per core "
+        "| warehouse write frames/s | read/write | bytes/frame |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, r in results.items():
         print(
-            f"| {name} | {r['frames']} | {r['frames_per_s']:,.0f} | {r['write_frames_per_s']:,.0f} | "
-            f"{r['read_to_write_ratio']:.2f} | {r['bytes_per_frame']:.1f} |"
+            f"| {name} | {r['frames']} | {r['frames_per_s']:,.0f} | {r['ingest_frames_per_s']:,.0f} | "
+            f"{r['write_frames_per_s']:,.0f} | {r['read_to_write_ratio']:.2f} | {r['bytes_per_frame']:.1f} |"
         )
     if "openego_release" in results:
         r = results["openego_release"]

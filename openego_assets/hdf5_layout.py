@@ -252,6 +252,8 @@ class H5Layout:
     def _numeric_dtype(self, data: int) -> np.dtype:
         buf = self.buf
         cls, bits0, size = buf[data] & 0x0F, buf[data + 1], _u32(buf, data + 4)[0]
+        if cls not in (0, 1):
+            raise Unsupported(f"datatype class {cls} is not a number")
         if bits0 & 0x41:  # big-endian or VAX byte order
             raise Unsupported("not little-endian")
         if cls == 1 and size in (4, 8):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from real_fixtures import real_fixture
 
 from openego_assets.hdf5_layout import H5Layout, Unsupported
 from openego_assets.samples import get_writer
@@ -143,3 +144,27 @@ def test_reader_falls_back_to_h5py_for_a_latest_format_episode(episodes, tmp_pat
         np.testing.assert_array_equal(got.frames.visible(hand), want.frames.visible(hand))
         np.testing.assert_array_equal(got.frames.joints(hand), want.frames.joints(hand))
     assert got.primitives[0].label == want.primitives[0].label
+
+
+def test_real_release_files_written_by_others_agree_with_h5py():
+    """The OpenEgo release's own HDF5 files: every numeric dataset reads the same as h5py,
+    string datasets are declined, attributes agree."""
+    files = sorted(real_fixture("openego_release", "HO-Cap", "demo_0000").glob("*.hdf5"))
+    assert len(files) == 3
+    numeric = 0
+    for path in files:
+        lay = _layout(path)
+        root = lay.links(lay.root)
+        with h5py.File(path, "r") as f:
+            assert sorted(root) == sorted(f.keys())
+            for name, addr in root.items():
+                if f[name].dtype.kind in "fiu":
+                    got = lay.array(addr)
+                    assert got.dtype == f[name].dtype
+                    np.testing.assert_array_equal(got, f[name][()])
+                    numeric += 1
+                else:
+                    with pytest.raises(Unsupported, match="not a number"):
+                        lay.array(addr)
+        assert {k: decode_attr(v) for k, v in lay.attrs(lay.root).items()} == _h5py_attrs(path)
+    assert numeric >= 15
