@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -193,3 +195,21 @@ def test_rendered_depth_is_the_hand_surface():
         s = np.clip(((pts - a) @ ba) / (ba @ ba), 0.0, 1.0)
         gaps.append(np.linalg.norm(pts - (a + s[:, None] * ba), axis=1) - r)
     assert np.abs(np.min(gaps, axis=0)).max() < 5e-4  # every hand pixel lies on a capsule surface
+
+
+def test_native_chatter_is_dropped_from_stderr_but_other_lines_kept(capfd):
+    from openego_assets.detection.landmarker import _native_chatter_filtered
+
+    def native_write(text: str) -> None:  # what C++ code does: straight to fd 2
+        os.write(2, text.encode())
+
+    with _native_chatter_filtered():
+        native_write("INFO: [environment.cc:36] Creating LiteRT environment with options\n")
+        native_write("W0000 00:00:1797167419.039630 inference_runner_litert.cc:1433] Input tensor\n")
+        native_write("a real warning from another thread\n")
+    assert capfd.readouterr().err == "a real warning from another thread\n"
+
+    with pytest.raises(RuntimeError), _native_chatter_filtered():
+        native_write("INFO: [compiled_model.cc:1022] explains the failure\n")
+        raise RuntimeError("model failed")
+    assert "explains the failure" in capfd.readouterr().err  # on failure nothing is dropped

@@ -14,7 +14,12 @@ Two detections of one hand (overlapping landmarks) are merged, keeping the bette
 
 from __future__ import annotations
 
+import os
+import re
+import sys
+import tempfile
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +110,42 @@ def assign_sides(detections: list[Detection], handedness: str = "as_reported") -
     return out
 
 
+# What MediaPipe's native code (LiteRT, XNNPACK, glog) writes straight to fd 2 each time a
+# landmarker is created, first run or closed: dozens of lines per recording in the demo's output.
+_NATIVE_CHATTER = re.compile(
+    rb"^(INFO: |W0000 |I0000 |WARNING: Logging before InitGoogle|WARNING: Read-only tensor)"
+)
+
+
+@contextmanager
+def _native_chatter_filtered() -> Iterator[None]:
+    """Run a block with fd 2 captured, then write back every line but MediaPipe's chatter.
+
+    Other threads' stderr in the window is delayed, not lost; on an error everything is written
+    back, chatter included (it may explain the error).
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    failed = False
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        except BaseException:
+            failed = True
+            raise
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines = tmp.read().splitlines(keepends=True)
+            keep = b"".join(ln for ln in lines if failed or not _NATIVE_CHATTER.match(ln))
+            if keep:
+                sys.stderr.write(keep.decode("utf-8", "replace"))
+                sys.stderr.flush()
+
+
 class HandLandmarkDetector:
     """A HandLandmarker in VIDEO mode; use as a context manager (it must be closed)."""
 
@@ -129,8 +170,10 @@ class HandLandmarkDetector:
             min_hand_presence_confidence=min_presence_confidence,
             min_tracking_confidence=min_tracking_confidence,
         )
-        self._landmarker = HandLandmarker.create_from_options(options)
+        with _native_chatter_filtered():
+            self._landmarker = HandLandmarker.create_from_options(options)
         self._last_ms = -1
+        self._ran = False
 
     def __enter__(self) -> HandLandmarkDetector:
         return self
@@ -140,7 +183,8 @@ class HandLandmarkDetector:
 
     def close(self) -> None:
         if self._landmarker is not None:
-            self._landmarker.close()
+            with _native_chatter_filtered():
+                self._landmarker.close()
             self._landmarker = None
 
     def detect(self, bgr: np.ndarray, t_s: float) -> list[Detection]:
@@ -150,7 +194,13 @@ class HandLandmarkDetector:
         ms = max(int(round(t_s * 1000.0)), self._last_ms + 1)  # VIDEO mode needs increasing stamps
         self._last_ms = ms
         rgb = np.ascontiguousarray(bgr[..., ::-1])
-        result = self._landmarker.detect_for_video(mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb), ms)
+        image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
+        if not self._ran:
+            with _native_chatter_filtered():  # the first run initializes the delegates, loudly
+                result = self._landmarker.detect_for_video(image, ms)
+            self._ran = True
+        else:
+            result = self._landmarker.detect_for_video(image, ms)
         out = []
         for lms, cats in zip(result.hand_landmarks, result.handedness, strict=True):
             pts = np.array([[lm.x, lm.y] for lm in lms], np.float64)
