@@ -70,8 +70,10 @@ class H5Layout:
         if self.size < 96 or buf[:8] != SIGNATURE:
             raise Unsupported("no HDF5 signature at offset 0 (user block or not HDF5)")
         version = buf[8]
-        if version not in (0, 1) or buf[13] != 8 or buf[14] != 8:
-            raise Unsupported(f"superblock version {version} / offset sizes {buf[13]},{buf[14]}")
+        if version not in (0, 1):
+            raise Unsupported(f"superblock version {version}")
+        if buf[13] != 8 or buf[14] != 8:
+            raise Unsupported(f"offsets/lengths of {buf[13]}/{buf[14]} bytes")
         base = 24 if version == 0 else 28  # v1 adds indexed-storage K and 2 reserved bytes
         if _u64(buf, base)[0] != 0:
             raise Unsupported("non-zero base address")
@@ -293,6 +295,8 @@ class H5Layout:
             spos = tpos + _pad8(type_size)
             vpos = spos + _pad8(space_size)
         elif version in (2, 3):
+            if buf[data + 1] & 0x03:
+                raise Unsupported("attribute with a shared datatype or dataspace")
             pos = data + 8 + (version == 3)
             name = buf[pos : pos + name_size].rstrip(b"\0").decode("utf-8")
             tpos = pos + name_size
