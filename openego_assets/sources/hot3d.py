@@ -4,8 +4,10 @@ the HOT3D-Clips layout, `<split>/clip-<id>.tar` (per-frame cameras/hands/info JS
 Frames are the timestamps of one image stream (Aria RGB `214-1` by default); the hand and
 headset files interleave the entries of every stream, so each frame takes the entry with the
 nearest timestamp (within `max_time_offset_ns`). Camera = T_world_device(t) @ T_device_camera
-from `mps/slam/online_calibration.jsonl` (Aria; first calibration of the camera's label) or
-`camera_models.json` (Quest3); joints go world -> camera by its inverse. Hands come from UmeTrack
+from the factory calibration in `recording.vrs` when it is present and projectaria-tools is
+installed (the HOT3D toolkit's own source; the frames are then the VRS stream's time-code
+timestamps), else `mps/slam/online_calibration.jsonl` (Aria; first calibration of the camera's
+label) or `camera_models.json` (Quest3); joints go world -> camera by its inverse. Hands come from UmeTrack
 forward kinematics of `umetrack_hand_user_profile.json` (clips: `__hand_shapes.json__`), so no
 MANO licence is needed. Clips carry T_world_from_camera per frame and stream directly.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
@@ -29,6 +32,8 @@ from openego_assets.transforms.geometry import apply_rigid, invert_rigid, quat_w
 from schemas.joints import NUM_JOINTS
 from schemas.records import Recording
 from schemas.sources import recording_id
+
+log = logging.getLogger(__name__)
 
 SOURCE = "hot3d"
 HAND_KEYS = {"left": "0", "right": "1"}  # HOT3D Handedness: 0 = left, 1 = right
@@ -201,6 +206,47 @@ def _pose_from_json(p: dict[str, Any]) -> np.ndarray:
     return rigid(
         quat_wxyz_to_matrix(np.array(p["quaternion_wxyz"], float)), np.array(p["translation_xyz"], float)
     )
+
+
+def camera_from_device_calibration(calib: Any, label: str, file: Path) -> tuple[np.ndarray, dict[str, Any]]:
+    """T_device_camera (4, 4) and the fisheye model dict of `label` in a projectaria-tools
+    DeviceCalibration (what a VRS file's factory calibration parses to)."""
+    cam = calib.get_camera_calib(label)
+    if cam is None:
+        raise ReaderError(file, f"the device calibration has no camera {label!r}")
+    model = str(cam.get_model_name()).rsplit(".", 1)[-1]
+    if model != "FISHEYE624":
+        raise ReaderError(file, f"camera {label} uses {model}, expected FISHEYE624 ({fisheye.MODEL_NAME})")
+    t_dc = np.asarray(cam.get_transform_device_camera().to_matrix(), np.float64)
+    if t_dc.shape != (4, 4) or not np.isfinite(t_dc).all():
+        raise ReaderError(file, f"camera {label}: T_device_camera is not a finite 4x4 matrix")
+    w_px, h_px = (int(v) for v in cam.get_image_size())
+    return t_dc, fisheye.camera_model_dict(np.asarray(cam.get_projection_params()), w_px, h_px, label)
+
+
+def read_vrs_camera(vrs: Path, stream: str) -> tuple[np.ndarray, np.ndarray, dict[str, Any]] | None:
+    """(frame timestamps (ns, time code), T_device_camera, model) of `stream` from the VRS file, as
+    the HOT3D toolkit reads them; None when projectaria-tools is not installed."""
+    try:
+        from projectaria_tools.core import data_provider
+        from projectaria_tools.core.sensor_data import TimeDomain
+        from projectaria_tools.core.stream_id import StreamId
+    except ImportError:
+        return None
+    provider = data_provider.create_vrs_data_provider(str(vrs))
+    if provider is None:
+        raise ReaderError(vrs, "not a readable VRS file")
+    sid = StreamId(stream)
+    label = provider.get_label_from_stream_id(sid)
+    if not label:
+        raise ReaderError(vrs, f"no stream {stream} in the VRS file")
+    # The hand, headset and mask files are stamped in the TIME_CODE domain, as the toolkit's
+    # get_sequence_timestamps() is.
+    ts = np.unique(np.asarray(provider.get_timestamps_ns(sid, TimeDomain.TIME_CODE), np.int64))
+    if not len(ts):
+        raise ReaderError(vrs, f"stream {stream} ({label}) has no frames")
+    t_dc, model = camera_from_device_calibration(provider.get_device_calibration(), label, vrs)
+    return ts, t_dc, model
 
 
 def read_camera(folder: Path, headset: str, stream: str) -> tuple[np.ndarray, dict[str, Any], Path]:
@@ -394,6 +440,8 @@ class HOT3DReader:
       visibility: "in_image" = a joint is visible when its hand is tracked and it projects inside the
         image (the fisheye model); "tracked" = whenever its hand is tracked.
       max_time_offset_ns: largest gap between a frame and the hand/headset entry used for it.
+      calibration_source: "auto" (default: `recording.vrs` when present and projectaria-tools is
+        installed, else the MPS/Quest files), "vrs" (require it) or "mps" (ignore the VRS).
     """
 
     name: ClassVar[str] = SOURCE
@@ -405,6 +453,7 @@ class HOT3DReader:
         visibility: str = "in_image",
         max_time_offset_ns: int = 1_000_000,
         hand_model: str = "umetrack",
+        calibration_source: str = "auto",
     ):
         if thumb_cmc not in ("model", "invisible"):
             raise ValueError(f"thumb_cmc must be 'model' or 'invisible', got {thumb_cmc!r}")
@@ -412,6 +461,9 @@ class HOT3DReader:
             raise ValueError(f"visibility must be 'in_image' or 'tracked', got {visibility!r}")
         if hand_model != "umetrack":
             raise ValueError(f"hand_model {hand_model!r} is not supported (only 'umetrack')")
+        if calibration_source not in ("auto", "vrs", "mps"):
+            raise ValueError(f"calibration_source must be 'auto', 'vrs' or 'mps', got {calibration_source!r}")
+        self.calibration_source = calibration_source
         self.stream_id = stream_id
         self.thumb_cmc = thumb_cmc
         self.visibility = visibility
@@ -554,6 +606,25 @@ class HOT3DReader:
             clip["cam_model"], path, extras, path,
         )  # fmt: skip
 
+    def _frames_and_camera(
+        self, folder: Path, headset: str, stream: str
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any], Path]:
+        """(frame timestamps, T_device_camera, camera model, the file they came from)."""
+        vrs = folder / "recording.vrs"
+        if self.calibration_source != "mps" and vrs.is_file():
+            got = read_vrs_camera(vrs, stream)
+            if got is not None:
+                return (*got, vrs)
+            if self.calibration_source == "vrs":
+                raise ReaderError(
+                    vrs, "calibration_source 'vrs' needs projectaria-tools (pip install .[aria])"
+                )
+        elif self.calibration_source == "vrs":
+            raise ReaderError(vrs, "calibration_source is 'vrs' but the sequence has no recording.vrs")
+        frame_ts, _ = read_stream_timestamps(folder, stream)
+        t_dc, cam_model, calib_file = read_camera(folder, headset, stream)
+        return frame_ts, t_dc, cam_model, calib_file
+
     def _read_sequence(self, ref: RecordingRef) -> RecordingData:
         folder = Path(ref.path)
         meta = _read_json(folder / "metadata.json")
@@ -561,8 +632,7 @@ class HOT3DReader:
         stream = self.stream_id or DEFAULT_STREAM.get(headset, "214-1")
         native_id = str(meta.get("recording_name", folder.name))
 
-        frame_ts, _ = read_stream_timestamps(folder, stream)
-        t_dc, cam_model, _ = read_camera(folder, headset, stream)
+        frame_ts, t_dc, cam_model, calib_file = self._frames_and_camera(folder, headset, stream)
         head_ts, t_wd = read_headset_trajectory(folder / "headset_trajectory.csv")
         hand_path = folder / "umetrack_hand_pose_trajectory.jsonl"
         traj = read_umetrack_trajectory(hand_path)
@@ -591,6 +661,7 @@ class HOT3DReader:
             "hand_model": "umetrack",
             "camera_to_world": t_wc,
             "layout": "full",
+            "calibration_file": str(calib_file),
         }
         subject = meta.get("participant_id")
         return self._recording_data(
