@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from real_fixtures import REAL_FIXTURES
 
 from openego_assets.errors import ReaderError
 from openego_assets.samples import get_writer
@@ -18,7 +19,7 @@ from openego_assets.transforms import fisheye, umetrack
 from openego_assets.transforms.geometry import quat_wxyz_to_matrix, quat_xyzw_to_matrix, rigid
 from schemas.joints import bone_lengths, reference_bone_lengths
 
-REAL = Path("/work/shared/fixtures/real/hot3d")
+REAL = REAL_FIXTURES / "hot3d"  # ../shared beside the checkout, wherever it is cloned
 REAL_SEQ = REAL / "P0003_c701bd11"
 TOL_M = 1e-4  # 0.1 mm
 
