@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow as pa
 
 from openego_assets import warehouse
+from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.skeleton import bone_length_cv
 
 # Hands detected per frame and back-projected with depth are not rigid skeletons: their bone
@@ -28,7 +29,7 @@ def check_visible_joints_finite(frames: pa.Table) -> CheckOutcome:
     f = warehouse.hand_frames_from_arrow(frames)
     for hand in ("left", "right"):
         j, v = f.joints(hand), f.visible(hand)
-        bad += int((v & ~np.isfinite(j).all(-1)).sum())
+        bad += int((v & ~finite_xyz(j)).sum())
     return CheckOutcome(bad == 0, f"{bad} visible joints are not finite", {"bad_joints": bad})
 
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from openego_assets.errors import ReaderError
+from openego_assets.transforms.geometry import finite_xyz
 from schemas.joints import NUM_JOINTS
 from schemas.records import Primitive, Recording
 
@@ -84,9 +85,7 @@ class HandFrames:
             raise ReaderError(file, "frame times are not strictly increasing")
         for hand in ("left", "right"):
             j, v = self.joints(hand), self.visible(hand)
-            # x + y + z is non-finite iff a coordinate is (joints are meters: no overflow); three
-            # (T,21) views instead of a reduction over a trailing axis of 3, which is ~10x slower
-            bad = v & ~np.isfinite(j[..., 0] + j[..., 1] + j[..., 2])
+            bad = v & ~finite_xyz(j)
             if bad.any():
                 f, k = np.argwhere(bad)[0]
                 raise ReaderError(file, f"{hand} joint {k} of frame {f} is marked visible but is not finite")

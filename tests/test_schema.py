@@ -85,3 +85,17 @@ def test_reference_bones_are_anatomical():
     ref = reference_bone_lengths()
     assert ref.shape == (20,) and (ref > 0.015).all() and (ref < 0.1).all()
     assert bone_lengths(np.zeros((21, 3))).shape == (20,)
+
+
+def test_finite_xyz_equals_isfinite_all_over_the_last_axis():
+    from openego_assets.transforms.geometry import finite_xyz
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(50, 21, 3)).astype(np.float32)
+    p[rng.random(p.shape) < 0.05] = np.nan
+    p[rng.random(p.shape) < 0.02] = np.inf
+    p[0, 0] = [3e38, 3e38, 3e38]  # finite, though their sum overflows
+    np.testing.assert_array_equal(finite_xyz(p), np.isfinite(p).all(-1))
+    assert finite_xyz(p)[0, 0]
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        finite_xyz(np.zeros((4, 2)))

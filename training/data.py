@@ -24,6 +24,7 @@ import pyarrow.compute as pc
 
 from openego_assets import warehouse
 from openego_assets.errors import ReaderError
+from openego_assets.transforms.geometry import finite_xyz
 from schemas.joints import NUM_JOINTS
 
 NUM_STATE_JOINTS = 2 * NUM_JOINTS  # left hand then right hand
@@ -292,7 +293,7 @@ def load_store(
     lv = _flatten_fixed(hf.column("left_visible"), (NUM_JOINTS,), bool)
     rv = _flatten_fixed(hf.column("right_visible"), (NUM_JOINTS,), bool)
     j_all = np.concatenate([lj, rj], axis=1)
-    v_all = np.concatenate([lv, rv], axis=1) & np.isfinite(j_all).all(-1)
+    v_all = np.concatenate([lv, rv], axis=1) & finite_xyz(j_all)
     prims_by_rec: dict[str, list[dict]] = {}
     for p in prims:
         prims_by_rec.setdefault(p["recording_id"], []).append(p)

@@ -27,6 +27,7 @@ from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.hand_units import check_meters
 from schemas.joints import NUM_JOINTS
 from schemas.records import Primitive, Recording
@@ -228,8 +229,7 @@ class EgoDexReader:
 
     def _build(self, ref: RecordingRef, path: Path, cam, world, conf, attrs, K) -> RecordingData:
         p_cam = self._to_camera(cam, world)
-        # NaN/inf in any coordinate makes the sum non-finite (cheaper than isfinite().all(-1)).
-        finite = np.isfinite(p_cam[..., 0] + p_cam[..., 1] + p_cam[..., 2])
+        finite = finite_xyz(p_cam)
         visible = finite if conf is None else finite & (conf > self.confidence_threshold)
         # NaN where invisible, as one (N, 3J) add (a boolean-mask assignment is ~5x slower)
         nan_or_zero = np.where(visible, np.float32(0), np.float32(np.nan))

@@ -30,6 +30,7 @@ from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms.geometry import (
     apply_rigid,
+    finite_xyz,
     invert_rigid,
     project_pinhole,
     quat_xyzw_to_matrix,
@@ -291,7 +292,7 @@ class HOCapReader:
         joints, visible = {}, {}
         for hand in ("left", "right"):
             cam = apply_rigid(pv_from_world, world[hand])
-            vis = np.isfinite(cam).all(axis=-1) & pv_ok[:, None]
+            vis = finite_xyz(cam) & pv_ok[:, None]
             if self.visibility == "in_image":
                 with np.errstate(invalid="ignore"):
                     uv = project_pinhole(cam, K)

@@ -36,7 +36,7 @@ from openego_assets.mano import ManoLayer, ManoModelMissing, resolve_model_dir
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms.actors import infer_actor
-from openego_assets.transforms.geometry import project_pinhole
+from openego_assets.transforms.geometry import finite_xyz, project_pinhole
 from schemas.joints import NUM_JOINTS
 from schemas.records import Primitive, Recording
 from schemas.sources import Origin, recording_id
@@ -264,7 +264,7 @@ class HOI4DReader:
                             "%s: %s MANO joints reproject %.1f px (median) from kps2D: check the "
                             "camera axes and joint order", ref.path, side, px,
                         )  # fmt: skip
-                vis = np.isfinite(joints).all(-1) & (joints[..., 2] > 0.05)
+                vis = finite_xyz(joints) & (joints[..., 2] > 0.05)
                 if self.require_in_image:
                     z = np.where(joints[..., 2] > 0, joints[..., 2], np.nan)
                     u = K[0, 0] * joints[..., 0] / z + K[0, 2]

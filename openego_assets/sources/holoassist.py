@@ -23,6 +23,7 @@ from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms.actors import infer_actor
+from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.hand_units import check_meters
 from openego_assets.transforms.psi import psi_camera_from_world_opencv
 from schemas.records import Primitive, Recording
@@ -346,14 +347,14 @@ class HoloAssistReader:
         sel = list(MANO21_FROM_PSI)
         world = poses[:, sel][:, :, :3, 3]  # the translation column: elements [3], [7], [11]
         claimed = active[:, None] & valid[:, sel]
-        finite = np.isfinite(world).all(axis=-1)
+        finite = finite_xyz(world)
         bad = claimed & ~finite
         if bad.any():
             i, j = np.argwhere(bad)[0]
             name = HAND_JOINT_NAMES[sel[j]]
             raise ReaderError(path, f"line {i + 1}: joint {name} is flagged valid but its pose is not finite")
         p = np.einsum("nij,nkj->nki", cam_from_world[:, :3, :3], world) + cam_from_world[:, None, :3, 3]
-        vis = claimed & np.isfinite(p).all(axis=-1) & (p[..., 2] > 0)
+        vis = claimed & finite_xyz(p) & (p[..., 2] > 0)
         if self.require_tracked:
             vis &= tracked[:, sel]
         p = np.where(vis[..., None], p, np.nan).astype(np.float32)

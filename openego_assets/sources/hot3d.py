@@ -28,7 +28,13 @@ from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
 from openego_assets.transforms import fisheye, umetrack
-from openego_assets.transforms.geometry import apply_rigid, invert_rigid, quat_wxyz_to_matrix, rigid
+from openego_assets.transforms.geometry import (
+    apply_rigid,
+    finite_xyz,
+    invert_rigid,
+    quat_wxyz_to_matrix,
+    rigid,
+)
 from schemas.joints import NUM_JOINTS
 from schemas.records import Recording
 from schemas.sources import recording_id
@@ -526,7 +532,7 @@ class HOT3DReader:
                 )
                 cam = apply_rigid(t_cw[ok], world)
                 j[ok] = cam
-                fin = np.isfinite(cam).all(axis=-1)
+                fin = finite_xyz(cam)
                 if self.visibility == "in_image":
                     fin &= fisheye.in_image(cam, cam_model)
                 vis[ok] = fin

@@ -25,6 +25,7 @@ from openego_assets.errors import ReaderError
 from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.sources.base import RecordingRef
+from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.skeleton import skeleton_problems
 from schemas.joints import NUM_JOINTS
 from schemas.records import Primitive, Recording
@@ -106,7 +107,7 @@ def _hand(h: h5py.File, side: str, n: int, file: Path) -> tuple[np.ndarray, np.n
     else:
         v = np.ones(j.shape[:2], bool)
     # Zeros are "no value" (the release pads an absent hand with zeros); z <= 0 cannot be seen by the camera.
-    present = np.isfinite(j).all(-1) & (np.abs(j).sum(-1) > 0) & (j[..., 2] > 0)
+    present = finite_xyz(j) & (np.abs(j).sum(-1) > 0) & (j[..., 2] > 0)
     v = v & present
     j = np.where(v[..., None], j, np.float32(np.nan))
     return j, v

@@ -5,6 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 
+def finite_xyz(points: np.ndarray) -> np.ndarray:
+    """(..., 3) points -> (...) bool, True where all three coordinates are finite.
+
+    Three (...) views instead of `np.isfinite(points).all(-1)`: numpy's reduction over a trailing
+    axis of 3 is ~10x slower (measured 15 vs 200 us on 264 x 42 points).
+    """
+    if points.shape[-1] != 3:
+        raise ValueError(f"expected (..., 3) points, got shape {points.shape}")
+    return np.isfinite(points[..., 0]) & np.isfinite(points[..., 1]) & np.isfinite(points[..., 2])
+
+
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) unit quaternions w, x, y, z -> (..., 3, 3) rotation matrices."""
     q = np.asarray(q, np.float64)
