@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 
 from openego_assets.recording import HandFrames, RecordingData
-from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.motion import generate_recording, lose_tracking
 from openego_assets.samples.render import render_recording_video
 from openego_assets.sources.egodex import (
     ANNOTATIONS_DIR,
@@ -171,13 +171,6 @@ def _write_hdf5(
     tmp.replace(path)
 
 
-def _lose_hand(truth: RecordingData, hand: str, start: int, length: int) -> None:
-    """Make sure the sample has a tracking loss: the hand invisible (NaN) for `length` frames."""
-    sel = slice(start, start + length)
-    truth.frames.visible(hand)[sel] = False
-    truth.frames.joints(hand)[sel] = np.nan
-
-
 def write_samples(
     out_dir: Path,
     seed: int = 0,
@@ -214,7 +207,7 @@ def write_samples(
             origin=Origin.RELEASE,
         )
         if variant == "absent_left_nan_rows":
-            _lose_hand(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
+            lose_tracking(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
         K = egodex_intrinsics()
         truth.extras["K"] = K
         h5 = out_dir / split / folder / f"{ep}.hdf5"

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from openego_assets.recording import RecordingData
-from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.motion import generate_recording, lose_tracking
 from openego_assets.samples.render import render_frame, write_video
 from openego_assets.sources.holoassist import (
     ANNOTATION_FILE,
@@ -230,13 +230,6 @@ def _truth_primitives(truth: RecordingData, events: list[dict], rid: str) -> lis
     return out
 
 
-def _lose_hand(truth: RecordingData, hand: str, start: int, length: int) -> None:
-    """Make sure the sample has a tracking loss: the hand invisible (NaN) for `length` frames."""
-    sel = slice(start, start + length)
-    truth.frames.visible(hand)[sel] = False
-    truth.frames.joints(hand)[sel] = np.nan
-
-
 def write_samples(
     out_dir: Path,
     seed: int = 0,
@@ -270,7 +263,7 @@ def write_samples(
             origin=Origin.NATIVE,
         )
         if variant == "pitchshift":
-            _lose_hand(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
+            lose_tracking(truth, "right", len(truth.frames) // 3, 6)  # tracking lost for 6 frames
         n = len(truth.frames)
         export = out_dir / session / "Export_py"
         c2w = np.asarray(truth.extras["camera_to_world"], np.float64)

@@ -17,6 +17,7 @@ import numpy as np
 from openego_assets.licenses import license_id
 from openego_assets.recording import HandFrames, RecordingData
 from openego_assets.samples.catalog import TASKS, VERBS
+from openego_assets.transforms.geometry import project_pinhole, rigid
 from schemas.joints import NUM_JOINTS, REFERENCE_BONE_LENGTHS_M
 from schemas.records import Primitive, Recording
 from schemas.sources import Origin, recording_id
@@ -119,13 +120,6 @@ class SceneObject:
     position: np.ndarray  # (3,) world-at-t0 == camera frame at t0, meters
 
 
-def _rigid(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = rot
-    m[:3, 3] = trans
-    return m
-
-
 def _axis_angle(axis, angle: float) -> np.ndarray:
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
@@ -133,18 +127,12 @@ def _axis_angle(axis, angle: float) -> np.ndarray:
 
 
 # A fixed world frame far from the camera's: 1.6 m up, rotated, shifted (think ARKit/HoloLens world).
-WORLD_FROM_START = _rigid(_axis_angle([0.3, 1.0, 0.2], 2.1), np.array([1.2, 1.6, -0.8]))
+WORLD_FROM_START = rigid(_axis_angle([0.3, 1.0, 0.2], 2.1), np.array([1.2, 1.6, -0.8]))
 
 
 def default_intrinsics(width: int, height: int) -> np.ndarray:
     f = 0.8 * width
     return np.array([[f, 0.0, width / 2 - 0.5], [0.0, f, height / 2 - 0.5], [0.0, 0.0, 1.0]])
-
-
-def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pinhole projection of (..., 3) camera-frame points to (..., 2) pixels."""
-    z = points[..., 2:3]
-    return (points[..., :2] / z) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
 
 
 def generate_recording(
@@ -294,7 +282,7 @@ def generate_recording(
         wobble = 0.03 * np.sin(2 * np.pi * 0.15 * t + rng.uniform(0, 6.28))
         start_from_cam = np.stack(
             [
-                _rigid(
+                rigid(
                     _rot_y(np.array(-yw)) @ _rot_x(np.array(wb)),
                     np.array([0.02 * np.sin(0.7 * ti), 0.01 * np.sin(1.1 * ti), 0.015 * np.sin(0.5 * ti)]),
                 )
@@ -317,7 +305,7 @@ def generate_recording(
 
     visible: dict[str, np.ndarray] = {}
     for h in ("left", "right"):
-        uv = project(cam_full[h], K)
+        uv = project_pinhole(cam_full[h], K)  # NaN behind the camera: not visible
         vis = (
             (cam_full[h][..., 2] > 0.05)
             & (uv[..., 0] >= 0)
@@ -363,3 +351,10 @@ def generate_recording(
         "K": K,
     }
     return RecordingData(recording=rec, frames=frames, primitives=primitives, extras=extras)
+
+
+def lose_tracking(truth: RecordingData, hand: str, start: int, length: int) -> None:
+    """Make sure a sample has a tracking loss: `hand` invisible (NaN) for `length` frames."""
+    sel = slice(start, start + length)
+    truth.frames.visible(hand)[sel] = False
+    truth.frames.joints(hand)[sel] = np.nan
