@@ -195,12 +195,14 @@ def publish_hand_frames(data_dir: str | Path, source: str) -> int:
     partition as they are (checked, not assumed). Otherwise they are sorted and rewritten.
     """
     files = _staged_files(data_dir, "hand_frames", source)
-    if _frames_sorted(files):
-        return warehouse.publish_files(data_dir, "hand_frames", source, files)
+    sorted_already = _frames_sorted(files)
     with warehouse.partition_writer(
         data_dir, "hand_frames", source, row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
     ) as w:
         for f in files:
+            if sorted_already:
+                w.add_file(f)
+                continue
             t = pq.read_table(f, schema=TABLES["hand_frames"])
             w.write(t.sort_by([("recording_id", "ascending"), ("frame_index", "ascending")]))
     return w.rows

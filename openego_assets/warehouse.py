@@ -97,6 +97,20 @@ class PartitionWriter:
         self.parts += 1
         self.rows += table.num_rows
 
+    def add_file(self, path: Path) -> None:
+        """Take a finished Parquet file of this table's schema as the next part, as a hard link
+        (a copy across file systems): no decode, no re-encode."""
+        meta = pq.read_metadata(path)
+        if not meta.schema.to_arrow_schema().equals(self.schema, check_metadata=False):
+            raise ValueError(f"{path}: schema differs from the table's")
+        dest = self.tmp / f"part-{self.parts:05d}.parquet"
+        try:
+            os.link(path, dest)
+        except OSError:
+            shutil.copy2(path, dest)
+        self.parts += 1
+        self.rows += meta.num_rows
+
     def commit(self) -> int:
         if self.parts == 0:
             self.write(self.schema.empty_table())
@@ -120,35 +134,6 @@ def partition_writer(
         w.abort()
         raise
     w.commit()
-
-
-def publish_files(data_dir: str | Path, table: str, source: str, files: list[Path]) -> int:
-    """Make finished Parquet files (of `table`'s schema) the partition, as hard links (copies
-    across file systems), swapped in atomically; returns the row count."""
-    schema = TABLES[table]
-    base = table_dir(data_dir, table)
-    base.parent.mkdir(parents=True, exist_ok=True)
-    tmp = base.parent / f".tmp-{table}-{source}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir(parents=True)
-    rows = 0
-    try:
-        for i, f in enumerate(files):
-            meta = pq.read_metadata(f)
-            if not meta.schema.to_arrow_schema().equals(schema, check_metadata=False):
-                raise ValueError(f"{f}: schema differs from the {table} table's")
-            rows += meta.num_rows
-            dest = tmp / f"part-{i:05d}.parquet"
-            try:
-                os.link(f, dest)
-            except OSError:
-                shutil.copy2(f, dest)
-        final = partition_dir(data_dir, table, source)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_swap(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return rows
 
 
 def write_partition(
