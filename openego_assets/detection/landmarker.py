@@ -19,7 +19,7 @@ import re
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -195,12 +195,10 @@ class HandLandmarkDetector:
         self._last_ms = ms
         rgb = np.ascontiguousarray(bgr[..., ::-1])
         image = mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb)
-        if not self._ran:
-            with _native_chatter_filtered():  # the first run initializes the delegates, loudly
-                result = self._landmarker.detect_for_video(image, ms)
-            self._ran = True
-        else:
+        # The first run initializes the delegates, loudly; later runs are quiet and hot.
+        with nullcontext() if self._ran else _native_chatter_filtered():
             result = self._landmarker.detect_for_video(image, ms)
+        self._ran = True
         out = []
         for lms, cats in zip(result.hand_landmarks, result.handedness, strict=True):
             pts = np.array([[lm.x, lm.y] for lm in lms], np.float64)
