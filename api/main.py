@@ -18,7 +18,7 @@ from api.index import QueryDeadline
 from api.limits import TooManyRequests
 from api.models import ErrorBody
 from api.query import QueryError
-from api.routes import clips, health, joints, sources
+from api.routes import clips, health, joints, sources, viewer
 from api.service import Service
 from api.settings import ApiSettings
 
@@ -115,5 +115,6 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     app.include_router(sources.router, responses=_ERRORS)
     app.include_router(clips.router, responses=_ERRORS)
     app.include_router(joints.router, responses=_ERRORS)
+    app.include_router(viewer.router, responses=_ERRORS)
     app.add_middleware(AccessLog, max_headers=settings.max_headers)
     return app

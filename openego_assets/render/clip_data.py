@@ -1,0 +1,96 @@
+"""The warehouse rows a picture of one recording needs, read with a filter (never a whole table)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from openego_assets import warehouse
+from openego_assets.arrow_utils import fixed_to_numpy
+from openego_assets.render.overlay import Frame
+from schemas.joints import NUM_JOINTS
+from schemas.tables import TABLES
+
+# Written by the primitive scorer when it has run; absent otherwise (the viewer shows no scores).
+SCORES_TABLE = "primitive_scores"
+
+
+def _rows(data_dir: str | Path, table: str, source: str, recording_id: str) -> list[dict[str, Any]]:
+    files = sorted(warehouse.partition_dir(data_dir, table, source).glob("*.parquet"))
+    if not files:
+        return []
+    t = pq.read_table(files, schema=TABLES[table], filters=[("recording_id", "=", recording_id)])
+    return t.to_pylist()
+
+
+def recording_row(data_dir: str | Path, source: str, recording_id: str) -> dict[str, Any] | None:
+    rows = _rows(data_dir, "recordings", source, recording_id)
+    return rows[0] if rows else None
+
+
+def recording_primitives(data_dir: str | Path, source: str, recording_id: str) -> list[dict[str, Any]]:
+    rows = _rows(data_dir, "primitives", source, recording_id)
+    return sorted(rows, key=lambda r: (r["t_start"], r["t_end"], r["primitive_id"]))
+
+
+def primitive_scores(data_dir: str | Path, primitive_ids: list[str]) -> dict[str, dict[str, float]]:
+    """Numeric columns of the scores table by primitive id; {} while there is no such table."""
+    base = warehouse.warehouse_dir(data_dir) / SCORES_TABLE
+    files = sorted(base.rglob("*.parquet")) if base.is_dir() else []
+    if not files or not primitive_ids:
+        return {}
+    t = pq.read_table(files, filters=[("primitive_id", "in", list(primitive_ids))])
+    numeric = [
+        f.name
+        for f in t.schema
+        if f.name != "primitive_id" and (pa.types.is_floating(f.type) or pa.types.is_integer(f.type))
+    ]
+    out: dict[str, dict[str, float]] = {}
+    for row in t.select(["primitive_id", *numeric]).to_pylist():
+        vals = {k: float(v) for k, v in row.items() if k != "primitive_id" and v is not None}
+        out.setdefault(row["primitive_id"], {}).update(
+            {k: v for k, v in vals.items() if math.isfinite(v)}
+        )
+    return out
+
+
+def frames_of(table: pa.Table) -> list[Frame]:
+    """Frames of a hand_frames table (the serving columns or the warehouse's)."""
+    n = table.num_rows
+    if n == 0:
+        return []
+    j = {h: fixed_to_numpy(table[f"{h}_joints"], (NUM_JOINTS, 3), np.float32) for h in ("left", "right")}
+    v = {h: fixed_to_numpy(table[f"{h}_visible"], (NUM_JOINTS,), bool) for h in ("left", "right")}
+    ts = table["t_s"].to_numpy()
+    return [
+        Frame(float(ts[i]), {h: j[h][i] for h in j}, {h: v[h][i] for h in v}) for i in range(n)
+    ]
+
+
+def recording_frames(
+    data_dir: str | Path, source: str, recording_id: str, t_start: float, t_end: float
+) -> pa.Table:
+    """hand_frames rows of one recording with t_start <= t_s <= t_end, in frame order."""
+    files = sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+    if not files:
+        return TABLES["hand_frames"].empty_table()
+    t = pq.read_table(
+        files,
+        schema=TABLES["hand_frames"],
+        filters=[("recording_id", "=", recording_id), ("t_s", ">=", t_start), ("t_s", "<=", t_end)],
+    )
+    return t.sort_by("frame_index")
+
+
+def sample_indices(n: int, k: int) -> list[int]:
+    """`k` frame indices spread over `n` frames (first and last included)."""
+    if n <= 0:
+        return []
+    if n <= k:
+        return list(range(n))
+    return sorted({int(round(x)) for x in np.linspace(0, n - 1, k)})
