@@ -10,23 +10,26 @@ from __future__ import annotations
 
 import argparse
 import socket
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-import uvicorn
-from selenium.webdriver.common.by import By
-from selenium.webdriver.support.ui import Select, WebDriverWait
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run by path, like the other benches
 
-from api.clip_ids import encode_clip_id
-from api.keys import KeyStore
-from api.main import create_app
-from api.server import uvicorn_config
-from api.settings import ApiSettings
-from bench.viewer_browser import log_in, start_chromium
-from bench.viewer_data import build_viewer_warehouse
-from openego_assets.licenses import LICENSES
+import uvicorn  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.support.ui import Select, WebDriverWait  # noqa: E402
+
+from api.clip_ids import encode_clip_id  # noqa: E402
+from api.keys import KeyStore  # noqa: E402
+from api.main import create_app  # noqa: E402
+from api.server import uvicorn_config  # noqa: E402
+from api.settings import ApiSettings  # noqa: E402
+from bench.viewer_browser import log_in, start_chromium  # noqa: E402
+from bench.viewer_data import build_viewer_warehouse  # noqa: E402
+from openego_assets.licenses import LICENSES  # noqa: E402
 
 
 def _free_port() -> int:
@@ -69,7 +72,9 @@ def screenshot(out: Path, *, wait_s: float = 60.0) -> Path:
             slider = driver.find_element(By.ID, "frame-slider")
             mid = int(slider.get_attribute("max")) // 2
             driver.execute_script(
-                "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('input'))", slider, mid
+                "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('input'))",
+                slider,
+                mid,
             )
             wait.until(lambda d: d.find_element(By.ID, "frame").get_attribute("data-frame") == str(mid))
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -84,7 +89,9 @@ def screenshot(out: Path, *, wait_s: float = 60.0) -> Path:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("docs/img/viewer.png"))
+    ap.add_argument(
+        "--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs/img/viewer.png"
+    )
     a = ap.parse_args()
     print(f"wrote {screenshot(a.out)}")
 

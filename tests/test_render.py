@@ -97,7 +97,11 @@ def test_without_a_camera_model_nothing_is_projected(wh):
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "orchestration.cli", *args], capture_output=True, text=True, cwd=REPO, timeout=180
+        [sys.executable, "-m", "orchestration.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=180,
     )
 
 

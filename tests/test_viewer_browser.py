@@ -9,7 +9,6 @@ from live_server import LiveServer
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select, WebDriverWait
 
-
 from api.clip_ids import encode_clip_id
 from api.keys import KeyStore
 from api.main import create_app
@@ -61,7 +60,7 @@ def _all_listed(driver) -> list[tuple[str, str]]:
             break
         n = len(_listed(driver))
         more.click()
-        _wait(driver, lambda d: len(_listed(d)) > n, "the next page")
+        _wait(driver, lambda d, n=n: len(_listed(d)) > n, "the next page")
     return _listed(driver)
 
 
@@ -169,8 +168,10 @@ def test_a_clip_shows_its_skeleton_on_the_video_and_its_timeline(srv, browser):
     other.click()
     _wait(
         browser,
-        lambda d: [c.get_attribute("data-clip-id") for c in d.find_elements(By.CSS_SELECTOR, ".prim.current")]
-        == [other_id],
+        lambda d: (
+            [c.get_attribute("data-clip-id") for c in d.find_elements(By.CSS_SELECTOR, ".prim.current")]
+            == [other_id]
+        ),
         "the highlight on the clicked primitive",
     )
     traj = browser.find_element(By.ID, "traj")

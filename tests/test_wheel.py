@@ -65,6 +65,9 @@ def test_the_wheel_holds_the_sql_and_every_package_and_no_tests(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "sql/views.sql" in names
     assert "sql/__init__.py" in names
+    # The clip viewer's page is static files of the api package, served from the installed copy.
+    for f in ("index.html", "viewer.js", "viewer.css"):
+        assert f"api/static/viewer/{f}" in names
     missing = {p for p in _packages_in_checkout() if f"{p.replace('.', '/')}/__init__.py" not in names}
     assert not missing, f"packages not in the wheel: {sorted(missing)}"
     assert not [n for n in names if n.startswith(("tests/", "bench/"))]

@@ -211,7 +211,9 @@ async def clip_trajectories(
     def work(deadline: float) -> Response:
         frames = _clip_frames(service, clip)
         check_deadline(deadline)
-        png = trajectories.trajectories_png(frames, f"{clip.recording_id}: {clip.label}", width_px=w, height_px=h)
+        png = trajectories.trajectories_png(
+            frames, f"{clip.recording_id}: {clip.label}", width_px=w, height_px=h
+        )
         return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=300"})
 
     return await run_work(service, access.principal, work)

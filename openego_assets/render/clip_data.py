@@ -53,9 +53,7 @@ def primitive_scores(data_dir: str | Path, primitive_ids: list[str]) -> dict[str
     out: dict[str, dict[str, float]] = {}
     for row in t.select(["primitive_id", *numeric]).to_pylist():
         vals = {k: float(v) for k, v in row.items() if k != "primitive_id" and v is not None}
-        out.setdefault(row["primitive_id"], {}).update(
-            {k: v for k, v in vals.items() if math.isfinite(v)}
-        )
+        out.setdefault(row["primitive_id"], {}).update({k: v for k, v in vals.items() if math.isfinite(v)})
     return out
 
 
@@ -67,9 +65,7 @@ def frames_of(table: pa.Table) -> list[Frame]:
     j = {h: fixed_to_numpy(table[f"{h}_joints"], (NUM_JOINTS, 3), np.float32) for h in ("left", "right")}
     v = {h: fixed_to_numpy(table[f"{h}_visible"], (NUM_JOINTS,), bool) for h in ("left", "right")}
     ts = table["t_s"].to_numpy()
-    return [
-        Frame(float(ts[i]), {h: j[h][i] for h in j}, {h: v[h][i] for h in v}) for i in range(n)
-    ]
+    return [Frame(float(ts[i]), {h: j[h][i] for h in j}, {h: v[h][i] for h in v}) for i in range(n)]
 
 
 def recording_frames(

@@ -42,7 +42,9 @@ def clip_sheet_png(
     for col, (i, d) in enumerate(zip(picks, drawn, strict=True)):
         ax = fig.add_subplot(grid[0, col])
         ax.imshow(d.image[..., ::-1], interpolation="nearest")  # BGR -> RGB, no smoothing of the bones
-        ax.set_title(f"t={frames[i].t_s:.2f} s" + ("" if d.background == "video" else " (no video)"), fontsize=8)
+        ax.set_title(
+            f"t={frames[i].t_s:.2f} s" + ("" if d.background == "video" else " (no video)"), fontsize=8
+        )
         ax.axis("off")
     axes = [fig.add_subplot(grid[r, :]) for r in (1, 2, 3)]
     for a in axes[1:]:

@@ -19,6 +19,7 @@ from dagster import (
 )
 
 from openego_assets import ingest, quality, warehouse
+from orchestration.assets.previews import preview_metadata
 from orchestration.partitions import source_partitions
 from orchestration.resources import OpenEgoResource
 
@@ -143,6 +144,9 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     prims = warehouse.read_table(cfg.data_dir, "primitives", [source])
     total = res.recordings + len(res.quarantined)
     limit = openego.quarantine_limit()
+    previews = preview_metadata(
+        cfg.data_dir, source, recs, frames, [q.reason for q in res.quarantined], context.log
+    )
     yield MaterializeResult(
         asset_key=RAW_RECORDINGS,
         metadata={
@@ -159,7 +163,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
     yield MaterializeResult(
         asset_key=HAND_FRAMES,
-        metadata=_frames_metadata(cfg.data_dir, source, frames),
+        metadata={**_frames_metadata(cfg.data_dir, source, frames), **previews["hand_frames"]},
         check_results=[
             _check(
                 "visible_joints_finite", quality.check_visible_joints_finite(frames), asset_key=HAND_FRAMES
@@ -194,6 +198,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             "quarantined": len(res.quarantined),
             "of_recordings": total,
             "quarantine_reasons": _md_table([{"file": q.file, "reason": q.reason} for q in res.quarantined]),
+            **previews["quarantine"],
         },
         check_results=[
             _check(

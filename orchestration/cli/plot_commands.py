@@ -68,7 +68,9 @@ def plot_clip(
         raise typer.Exit(1)
     row = clip_data.recording_row(data_dir, clip.source, clip.recording_id)
     if row is None:
-        typer.echo(f"error: recording {clip.recording_id} of clip {clip_id} is not in the warehouse", err=True)
+        typer.echo(
+            f"error: recording {clip.recording_id} of clip {clip_id} is not in the warehouse", err=True
+        )
         raise typer.Exit(1)
     table = clip_data.recording_frames(data_dir, clip.source, clip.recording_id, clip.t_start, clip.t_end)
     title = f"{clip.recording_id} {clip.t_start:.2f}-{clip.t_end:.2f} s: {clip.label} ({clip.actor})"
@@ -83,7 +85,9 @@ def plot_clip(
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         Path(tmp).write_bytes(png)
-    shown = "video" if all(b == "video" for b in info.backgrounds) else "; ".join(sorted(set(info.backgrounds)))
+    shown = (
+        "video" if all(b == "video" for b in info.backgrounds) else "; ".join(sorted(set(info.backgrounds)))
+    )
     typer.echo(f"wrote {out} ({width}x{height}, {len(info.backgrounds)} frames on {shown})")
     for n in info.notes:
         typer.echo(f"  {n}")
