@@ -6,6 +6,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from live_server import LiveServer
+from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select, WebDriverWait
 
@@ -44,12 +45,18 @@ def browser():
 
 
 def _wait(driver, cond, what: str):
-    return WebDriverWait(driver, WAIT_S).until(lambda d: cond(d), message=what)
+    # The page re-renders lists while a condition looks at them: a stale element is "not yet".
+    wait = WebDriverWait(driver, WAIT_S, ignored_exceptions=[StaleElementReferenceException])
+    return wait.until(lambda d: cond(d), message=what)
 
 
 def _listed(driver) -> list[tuple[str, str]]:
-    items = driver.find_elements(By.CSS_SELECTOR, "#clips li[data-clip-id]")
-    return [(li.get_attribute("data-clip-id"), li.get_attribute("data-source")) for li in items]
+    """(clip id, source) of the listed clips, read in one script (no element can go stale)."""
+    rows = driver.execute_script(
+        "return [...document.querySelectorAll('#clips li[data-clip-id]')]"
+        ".map(li => [li.dataset.clipId, li.dataset.source])"
+    )
+    return [tuple(r) for r in rows]
 
 
 def _all_listed(driver) -> list[tuple[str, str]]:

@@ -40,6 +40,11 @@ _PAGE_HEADERS = {
     "Cache-Control": "no-cache",
 }
 _IMAGE_TYPES = {"jpg": "image/jpeg", "png": "image/png"}
+_NOT_VISIBLE = {404: {"description": "no such clip (or frame) among the sources this key may see"}}
+
+
+def _image_responses(media_type: str) -> dict[int | str, dict[str, Any]]:
+    return {200: {"content": {media_type: {}}, "description": "the picture"}, **_NOT_VISIBLE}
 
 
 def _static(name: str, media_type: str) -> Response:
@@ -133,7 +138,7 @@ def view_body(service: Service, clip: ClipRow, deadline: float | None = None) ->
 @router.get(
     "/v1/clips/{clip_id}/view",
     summary="what the viewer shows of a clip: recording, camera, frame times, primitive timeline",
-    responses={404: {"description": "no such clip among the sources this key may see"}},
+    responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **_NOT_VISIBLE},
 )
 async def clip_view(
     service: ServiceDep, access: AccessDep, clip_id: Annotated[str, PathParam(max_length=1000)]
@@ -174,7 +179,8 @@ _FRAME_DOC = (
 
 
 @router.get("/v1/clips/{clip_id}/frames/{k}.jpg", summary="a frame with the skeleton drawn (JPEG)",
-            description=_FRAME_DOC, response_class=Response)  # fmt: skip
+            description=_FRAME_DOC, response_class=Response,
+            responses=_image_responses("image/jpeg"))  # fmt: skip
 async def clip_frame_jpg(
     service: ServiceDep,
     access: AccessDep,
@@ -186,7 +192,8 @@ async def clip_frame_jpg(
 
 
 @router.get("/v1/clips/{clip_id}/frames/{k}.png", summary="a frame with the skeleton drawn (PNG)",
-            description=_FRAME_DOC, response_class=Response)  # fmt: skip
+            description=_FRAME_DOC, response_class=Response,
+            responses=_image_responses("image/png"))  # fmt: skip
 async def clip_frame_png(
     service: ServiceDep,
     access: AccessDep,
@@ -198,7 +205,7 @@ async def clip_frame_png(
 
 
 @router.get("/v1/clips/{clip_id}/trajectories.png", summary="wrist and fingertip trajectories (PNG)",
-            response_class=Response)  # fmt: skip
+            response_class=Response, responses=_image_responses("image/png"))  # fmt: skip
 async def clip_trajectories(
     service: ServiceDep,
     access: AccessDep,

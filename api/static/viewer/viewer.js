@@ -3,7 +3,7 @@
 (function () {
   const KEY_STORE = "openego.api_key";
   const $ = (id) => document.getElementById(id);
-  const state = { cursor: null, query: null, clip: null, view: null, frameSeq: 0, blobUrls: [] };
+  const state = { cursor: null, query: null, clip: null, view: null, frameSeq: 0, searchSeq: 0, blobUrls: [] };
 
   function key() { return sessionStorage.getItem(KEY_STORE) || ""; }
 
@@ -69,10 +69,12 @@
 
   async function search(more) {
     try {
-      if (!more) { state.query = query(); state.cursor = null; $("clips").replaceChildren(); }
+      if (!more) { state.searchSeq++; state.query = query(); state.cursor = null; $("clips").replaceChildren(); }
+      const seq = state.searchSeq;
       const q = new URLSearchParams(state.query);
       if (more && state.cursor) q.set("cursor", state.cursor);
       const page = await api("/v1/clips?" + q.toString());
+      if (seq !== state.searchSeq) return;  // a newer search started meanwhile: its answer wins
       for (const c of page.items) {
         const li = el("li");
         li.dataset.clipId = c.clip_id;
