@@ -16,7 +16,7 @@ from api.clip_ids import encode_clip_id
 from api.keys import KeyStore
 from bench.viewer_data import FISHEYE_PARAMS, build_viewer_warehouse
 from openego_assets.licenses import LICENSES
-from openego_assets.render import clip_data, overlay
+from openego_assets.render import clip_data, overlay, trajectories
 from openego_assets.transforms import fisheye
 
 REPO = Path(__file__).resolve().parent.parent
@@ -125,3 +125,11 @@ def test_plot_clip_writes_frames_and_trajectories_within_the_grants(wh, tmp_path
     assert r.returncode == 2 and "unknown or revoked" in r.stderr
     r = _cli("plot", "clip", clip, "--out", str(hidden), "--data-dir", str(d))
     assert r.returncode == 2 and "exactly one" in r.stderr
+
+
+def test_labels_are_drawn_as_text_never_as_mathtext(wh):
+    # "$x^{ ... $" is a mathtext syntax error for matplotlib: a label like it must still draw.
+    _, frame = _frame(wh, "hocap/demo_0000")
+    png = trajectories.trajectories_png([frame, frame], "pour $x^{ into $ the cup")
+    assert cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).shape == (600, 900, 3)
+    assert trajectories.plain("a $b$") == r"a \$b\$"

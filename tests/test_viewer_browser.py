@@ -3,6 +3,8 @@ filters, the frame with the skeleton, the timeline, gating by key; plus its HTTP
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import pytest
 from live_server import LiveServer
@@ -183,6 +185,26 @@ def test_a_clip_shows_its_skeleton_on_the_video_and_its_timeline(srv, browser):
     )
     traj = browser.find_element(By.ID, "traj")
     _wait(browser, lambda d: d.execute_script("return arguments[0].naturalWidth", traj) > 0, "trajectories")
+
+
+def test_play_steps_through_the_frames_and_pause_stops(srv, browser):
+    log_in(browser, srv["url"], srv["keys"]["all"])
+    _wait(browser, lambda d: _listed(d), "clips listed")
+    clip = _hocap_clip(srv)
+    Select(browser.find_element(By.ID, "f-source")).select_by_value("hocap")
+    browser.find_element(By.ID, "search-btn").click()
+    _wait(browser, lambda d: (clip, "hocap") in _listed(d), "the hocap clip listed")
+    browser.find_element(By.CSS_SELECTOR, f'#clips li[data-clip-id="{clip}"]').click()
+    frame = browser.find_element(By.ID, "frame")
+    _wait(browser, lambda d: frame.get_attribute("data-frame") == "0", "frame 0")
+    browser.find_element(By.ID, "play").click()
+    _wait(browser, lambda d: int(frame.get_attribute("data-frame")) >= 2, "playing")
+    browser.find_element(By.ID, "play").click()
+    _wait(browser, lambda d: d.find_element(By.ID, "play").text == "Play", "paused")
+    time.sleep(0.3)  # a frame asked for before the pause may still land
+    stopped = frame.get_attribute("data-frame")
+    time.sleep(0.6)  # > 5 frames at the recording's 10 fps
+    assert frame.get_attribute("data-frame") == stopped
 
 
 def test_fisheye_clip_without_video_is_drawn_on_a_blank_canvas(srv, browser):

@@ -47,6 +47,11 @@ def _image_responses(media_type: str) -> dict[int | str, dict[str, Any]]:
     return {200: {"content": {media_type: {}}, "description": "the picture"}, **_NOT_VISIBLE}
 
 
+def _header(text: str) -> str:
+    """A header value: ASCII (headers are latin-1), one line, bounded."""
+    return " ".join(text.encode("ascii", "replace").decode("ascii").split())[:300]
+
+
 def _static(name: str, media_type: str) -> Response:
     return Response((STATIC / name).read_bytes(), media_type=media_type, headers=_PAGE_HEADERS)
 
@@ -159,8 +164,8 @@ async def _frame(service: Service, access, clip_id: str, k: int, overlay_on: boo
         check_deadline(deadline)
         drawn = drawing.render_frame(rec, frames[k], overlay=overlay_on)
         headers = {
-            "X-OpenEgo-Background": drawn.background[:200],
-            "X-OpenEgo-Notes": "; ".join(drawn.notes)[:500],
+            "X-OpenEgo-Background": _header(drawn.background),
+            "X-OpenEgo-Notes": _header("; ".join(drawn.notes)),
             "X-OpenEgo-Camera": rec.camera or "none",
             "Cache-Control": "private, max-age=300",
         }

@@ -14,6 +14,7 @@ a joint with a value but a false mask is a hollow `HIDDEN_BGR` ring; a joint wit
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ HAND_BGR = {"left": LEFT_BGR, "right": RIGHT_BGR}
 DEFAULT_SIZE = (640, 480)  # a blank canvas for a recording that knows no image size
 
 Projector = Callable[[np.ndarray], np.ndarray]
+log = logging.getLogger("openego.render")
 
 
 def camera_kind(camera_model: str | None, intrinsics: Any) -> str | None:
@@ -124,26 +126,28 @@ class DrawnFrame:
 
 def read_video_frame(video_uri: str | None, t_s: float) -> tuple[np.ndarray | None, str]:
     """The video frame at `t_s` (seconds from the video's start, the recordings' time base) or
-    (None, why not)."""
+    (None, why not). The reason never holds the path: API clients see it."""
     if not video_uri:
         return None, "no video for this recording"
     if not Path(video_uri).is_file():
-        return None, f"video {video_uri} not found"
+        log.warning("video %s of a recording is missing", video_uri)
+        return None, "the recording's video file is missing"
     cap = cv2.VideoCapture(str(video_uri))
     try:
         if not cap.isOpened():
-            return None, f"video {video_uri} cannot be opened"
+            log.warning("video %s cannot be opened", video_uri)
+            return None, "the recording's video cannot be decoded"
         fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         if fps <= 0:
-            return None, f"video {video_uri} has no frame rate"
+            return None, "the recording's video has no frame rate"
         k = int(round(t_s * fps))
         if count and not 0 <= k < count:
-            return None, f"t={t_s:.3f}s is outside the video ({count} frames at {fps:g} fps)"
+            return None, f"t={t_s:.3f} s is outside the video ({count} frames at {fps:g} fps)"
         cap.set(cv2.CAP_PROP_POS_FRAMES, k)
         ok, img = cap.read()
         if not ok or img is None:
-            return None, f"video {video_uri} has no frame {k}"
+            return None, f"the recording's video has no frame {k}"
         return img, "video"
     finally:
         cap.release()

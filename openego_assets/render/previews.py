@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from openego_assets import warehouse
+from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.render import clip_data, overlay, sheet
-from schemas.joints import JOINT_NAMES
+from schemas.joints import JOINT_NAMES, NUM_JOINTS
 
 PREVIEW_RECORDINGS = 3  # frames per source and materialization: cheap, whatever the source's size
 THUMB_WIDTH = 320
@@ -72,10 +72,13 @@ def _bar_png(labels: list[str], series: dict[str, list[float]], title: str, xlab
 
 def visibility_chart(frames: pa.Table, source: str) -> bytes:
     """Fraction of frames in which each joint is visible, per hand."""
-    f = warehouse.hand_frames_from_arrow(frames)
-    n = len(f.t_s)
-    series = {
-        h: (f.visible(h).mean(axis=0) if n else np.zeros(len(JOINT_NAMES))).tolist()
+    n = frames.num_rows
+    series = {  # the masks only: decoding the joints of a whole source would cost far more
+        h: (
+            fixed_to_numpy(frames[f"{h}_visible"], (NUM_JOINTS,), bool).mean(axis=0)
+            if n
+            else np.zeros(NUM_JOINTS)
+        ).tolist()
         for h in ("left", "right")
     }
     return _bar_png(list(JOINT_NAMES), series, f"{source}: joints visible ({n} frames)", "fraction of frames")

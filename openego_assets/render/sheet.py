@@ -9,7 +9,7 @@ import numpy as np
 
 from openego_assets.render.clip_data import sample_indices
 from openego_assets.render.overlay import Frame, RecordingView, render_frame
-from openego_assets.render.trajectories import plot_trajectories
+from openego_assets.render.trajectories import plain, plot_trajectories
 
 
 @dataclass
@@ -50,7 +50,7 @@ def clip_sheet_png(
     for a in axes[1:]:
         a.sharex(axes[0])
     plot_trajectories(axes, frames)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(plain(title), fontsize=10)
     fig.subplots_adjust(left=0.06, right=0.98, top=0.94, bottom=0.05, hspace=0.25, wspace=0.05)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)

@@ -13,6 +13,12 @@ TRACKED = ("wrist", "thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_
 _STYLE = dict(zip(TRACKED, ("-", "--", "-.", ":", (0, (5, 1)), (0, (1, 2))), strict=True))
 
 
+def plain(text: str) -> str:
+    """Text for a matplotlib title as written: a `$` in a label would start mathtext (and an odd
+    number of them fail to parse)."""
+    return text.replace("$", r"\$")
+
+
 def _rgb(bgr: tuple[int, int, int]) -> tuple[float, float, float]:
     return bgr[2] / 255, bgr[1] / 255, bgr[0] / 255
 
@@ -36,7 +42,8 @@ def plot_trajectories(axes, frames: list[Frame], *, t_mark: float | None = None)
         if t_mark is not None:
             ax.axvline(t_mark, color="0.4", linewidth=0.8)
     axes[-1].set_xlabel("t (s)")
-    axes[0].legend(fontsize=6, ncol=4, loc="upper right")
+    if frames:
+        axes[0].legend(fontsize=6, ncol=4, loc="upper right")
 
 
 def trajectories_png(frames: list[Frame], title: str, *, width_px: int = 900, height_px: int = 600) -> bytes:
@@ -47,7 +54,7 @@ def trajectories_png(frames: list[Frame], title: str, *, width_px: int = 900, he
     fig = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi)
     axes = fig.subplots(3, 1, sharex=True)
     plot_trajectories(list(axes), frames)
-    fig.suptitle(title, fontsize=9)
+    fig.suptitle(plain(title), fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)

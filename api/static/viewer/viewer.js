@@ -3,7 +3,7 @@
 (function () {
   const KEY_STORE = "openego.api_key";
   const $ = (id) => document.getElementById(id);
-  const state = { cursor: null, query: null, clip: null, view: null, frameSeq: 0, searchSeq: 0, blobUrls: [] };
+  const state = { cursor: null, query: null, clip: null, view: null, frameSeq: 0, searchSeq: 0, playing: false, playToken: 0, blobUrls: [] };
 
   function key() { return sessionStorage.getItem(KEY_STORE) || ""; }
 
@@ -95,6 +95,7 @@
 
   async function openClip(clipId) {
     try {
+      stopPlaying();
       const v = await api(`/v1/clips/${encodeURIComponent(clipId)}/view`);
       state.clip = clipId;
       state.view = v;
@@ -158,6 +159,34 @@
     $("frame-note").textContent = [bg === "video" ? "video frame" : bg, notes].filter(Boolean).join(" · ");
   }
 
+  function stopPlaying() {
+    state.playing = false;
+    state.playToken++;
+    $("play").textContent = "Play";
+  }
+
+  async function play() {
+    if (state.playing) { stopPlaying(); return; }
+    const v = state.view;
+    if (!v || !v.frames.count) return;
+    const token = ++state.playToken;
+    const stepMs = 1000 / Math.max(1, v.recording.fps || 10);
+    state.playing = true;
+    $("play").textContent = "Pause";
+    try {
+      while (token === state.playToken) {  // one frame at a time, at most at the recording's rate
+        const t0 = performance.now();
+        const k = (Number($("frame-slider").value) + 1) % v.frames.count;
+        $("frame-slider").value = String(k);
+        await showFrame(k);
+        await new Promise((done) => setTimeout(done, Math.max(0, stepMs - (performance.now() - t0))));
+      }
+    } catch (err) {
+      if (token === state.playToken) stopPlaying();
+      fail(err);
+    }
+  }
+
   async function showTrajectories(v) {
     const r = await api(v.links.trajectories, true);
     const url = URL.createObjectURL(await r.blob());
@@ -190,6 +219,7 @@
     $("forget-key").addEventListener("click", () => { sessionStorage.removeItem(KEY_STORE); showLogin(""); });
     $("filters").addEventListener("submit", (e) => { e.preventDefault(); search(false); });
     $("more").addEventListener("click", () => search(true));
+    $("play").addEventListener("click", play);
     $("frame-slider").addEventListener("input", (e) => showFrame(Number(e.target.value)).catch(fail));
     $("overlay").addEventListener("change", () => showFrame(Number($("frame-slider").value)).catch(fail));
     $("dl-parquet").addEventListener("click", () => download(state.view.links.joints_parquet, "parquet"));
