@@ -133,3 +133,18 @@ def test_labels_are_drawn_as_text_never_as_mathtext(wh):
     png = trajectories.trajectories_png([frame, frame], "pour $x^{ into $ the cup")
     assert cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).shape == (600, 900, 3)
     assert trajectories.plain("a $b$") == r"a \$b\$"
+
+
+def test_frame_at_is_the_row_of_frames_of(wh):
+    d, _ = wh
+    table = clip_data.recording_frames(d, "hocap", "hocap/demo_0001", 0.0, 1e9)
+    every = clip_data.frames_of(table)
+    assert len(every) == table.num_rows > 10
+    for k in (0, 7, table.num_rows - 1):
+        one = clip_data.frame_at(table, k)
+        assert one.t_s == every[k].t_s
+        for h in ("left", "right"):
+            np.testing.assert_array_equal(one.joints[h], every[k].joints[h])
+            np.testing.assert_array_equal(one.visible[h], every[k].visible[h])
+    with pytest.raises(IndexError):
+        clip_data.frame_at(table, table.num_rows)

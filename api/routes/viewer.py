@@ -157,12 +157,12 @@ async def _frame(service: Service, access, clip_id: str, k: int, overlay_on: boo
     clip = _visible_clip(service, access, clip_id)
 
     def work(deadline: float) -> Response:
-        frames = _clip_frames(service, clip)
-        if not 0 <= k < len(frames):
-            raise HTTPException(404, f"the clip has {len(frames)} frames; no frame {k}")
+        table = service.frames.read(clip.source, clip.recording_id, clip.t_start, clip.t_end)
+        if not 0 <= k < table.num_rows:
+            raise HTTPException(404, f"the clip has {table.num_rows} frames; no frame {k}")
         rec = _recording(service, clip)
         check_deadline(deadline)
-        drawn = drawing.render_frame(rec, frames[k], overlay=overlay_on)
+        drawn = drawing.render_frame(rec, clip_data.frame_at(table, k), overlay=overlay_on)
         headers = {
             "X-OpenEgo-Background": _header(drawn.background),
             "X-OpenEgo-Notes": _header("; ".join(drawn.notes)),

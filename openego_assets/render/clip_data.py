@@ -68,6 +68,15 @@ def frames_of(table: pa.Table) -> list[Frame]:
     return [Frame(float(ts[i]), {h: j[h][i] for h in j}, {h: v[h][i] for h in v}) for i in range(n)]
 
 
+def frame_at(table: pa.Table, k: int) -> Frame:
+    """Row `k` of a hand_frames table as a Frame (decodes the columns, builds one Frame)."""
+    if not 0 <= k < table.num_rows:
+        raise IndexError(f"frame {k} of {table.num_rows}")
+    j = {h: fixed_to_numpy(table[f"{h}_joints"], (NUM_JOINTS, 3), np.float32)[k] for h in ("left", "right")}
+    v = {h: fixed_to_numpy(table[f"{h}_visible"], (NUM_JOINTS,), bool)[k] for h in ("left", "right")}
+    return Frame(float(table["t_s"][k].as_py()), j, v)
+
+
 def recording_frames(
     data_dir: str | Path, source: str, recording_id: str, t_start: float, t_end: float
 ) -> pa.Table:

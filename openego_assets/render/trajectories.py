@@ -28,11 +28,13 @@ def plot_trajectories(axes, frames: list[Frame], *, t_mark: float | None = None)
     t = np.array([f.t_s for f in frames])
     for hand, bgr in (("left", LEFT_BGR), ("right", RIGHT_BGR)):
         color = _rgb(bgr) if hand == "right" else (0.0, 0.6, 0.0)  # pure green is unreadable on white
+        if not frames:
+            continue
+        joints = np.stack([f.joints[hand] for f in frames])  # (T, 21, 3)
+        visible = np.stack([f.visible[hand] for f in frames])  # (T, 21)
         for name in TRACKED:
             j = JOINT_INDEX[name]
-            xyz = np.array([f.joints[hand][j] if f.visible[hand][j] else [np.nan] * 3 for f in frames])
-            if len(xyz) == 0:
-                continue
+            xyz = np.where(visible[:, j, None], joints[:, j], np.nan)
             for axis, ax in enumerate(axes):
                 ax.plot(t, xyz[:, axis], color=color, linestyle=_STYLE[name], linewidth=1.0,
                         label=f"{hand} {name}" if axis == 0 else None)  # fmt: skip
