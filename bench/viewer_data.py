@@ -4,6 +4,9 @@
 - egodex/add_remove_lid/0: no video (the skeleton on a blank canvas);
 - hot3d/P0001_0a2c3f: no video, a FisheyeRadTanThinPrism camera model (HOT3D's), so projection
   goes through `transforms.fisheye.project_points`.
+
+The primitives of hocap/demo_0000 also get rows in a `primitive_scores` table (made-up numbers, a
+stand-in for the scorer's table: the viewer shows whatever numeric columns it has).
 """
 
 from __future__ import annotations
@@ -11,8 +14,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
+
 from bench.warehouse_gen import write_warehouse
+from openego_assets import warehouse
 from openego_assets.recording import RecordingData
+from openego_assets.render.clip_data import SCORES_TABLE
 from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.render import render_recording_video
 from openego_assets.transforms import fisheye
@@ -45,4 +53,15 @@ def build_viewer_warehouse(
             rec.recording.video_uri = str(path.resolve())
         truth[rec.recording_id] = rec
     write_warehouse(data_dir, truth.values(), license_manifest=True, refresh=True)
+    scored = truth["hocap/demo_0000"].primitives
+    scores = pa.table(
+        {
+            "primitive_id": [p.primitive_id for p in scored],
+            "label_motion_agreement": [round(0.5 + 0.1 * i, 3) for i in range(len(scored))],
+            "frames": pa.array([10 + i for i in range(len(scored))], pa.int32()),
+        }
+    )
+    part = warehouse.warehouse_dir(data_dir) / SCORES_TABLE / "source=hocap" / "part-0.parquet"
+    part.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(scores, part)
     return truth
