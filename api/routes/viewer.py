@@ -40,7 +40,9 @@ _PAGE_HEADERS = {
     "Cache-Control": "no-cache",
 }
 _IMAGE_TYPES = {"jpg": "image/jpeg", "png": "image/png"}
-_NOT_VISIBLE = {404: {"description": "no such clip (or frame) among the sources this key may see"}}
+_NOT_VISIBLE: dict[int | str, dict[str, Any]] = {
+    404: {"description": "no such clip (or frame) among the sources this key may see"}
+}
 
 
 def _image_responses(media_type: str) -> dict[int | str, dict[str, Any]]:
