@@ -93,7 +93,7 @@ def view_body(service: Service, clip: ClipRow, deadline: float | None = None) ->
     the frame times, the recording's primitive timeline (with scores where they exist)."""
     rec_row = clip_data.recording_row(service.data_dir, clip.source, clip.recording_id) or {}
     rec = drawing.RecordingView.from_row({"recording_id": clip.recording_id, **rec_row})
-    frames = _clip_frames(service, clip)
+    t_s = service.frames.read(clip.source, clip.recording_id, clip.t_start, clip.t_end)["t_s"].to_pylist()
     check_deadline(deadline)
     prims = clip_data.recording_primitives(service.data_dir, clip.source, clip.recording_id)
     scores = clip_data.primitive_scores(service.data_dir, [p["primitive_id"] for p in prims])
@@ -131,7 +131,7 @@ def view_body(service: Service, clip: ClipRow, deadline: float | None = None) ->
             "camera": rec.camera,
             "has_video": bool(rec.video_uri) and Path(rec.video_uri or "").is_file(),
         },
-        "frames": {"count": len(frames), "t_s": [f.t_s for f in frames]},
+        "frames": {"count": len(t_s), "t_s": t_s},
         "timeline": timeline,
         "links": {
             "frame": base + "/frames/{k}.jpg",

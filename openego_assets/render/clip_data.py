@@ -44,6 +44,8 @@ def primitive_scores(data_dir: str | Path, primitive_ids: list[str]) -> dict[str
     files = sorted(base.rglob("*.parquet")) if base.is_dir() else []
     if not files or not primitive_ids:
         return {}
+    if "primitive_id" not in pq.read_schema(files[0]).names:
+        raise ValueError(f"{files[0]}: a {SCORES_TABLE} table without a primitive_id column")
     t = pq.read_table(files, filters=[("primitive_id", "in", list(primitive_ids))])
     numeric = [
         f.name
