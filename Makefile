@@ -8,7 +8,7 @@ DATA_DIR ?= data/demo
 # for `make` and the tests (the code's own default is ~/.cache/openego/models).
 export OPENEGO_MODEL_DIR ?= $(CURDIR)/.cache/models
 
-.PHONY: demo test mutation lint bench setup clean compose-check
+.PHONY: demo test mutation lint bench setup clean compose-check lerobot-env
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,7 +21,23 @@ HAND_MODEL := $(OPENEGO_MODEL_DIR)/hand_landmarker.task
 $(HAND_MODEL): $(STAMP)
 	$(PY) -m openego_assets.detection.model --model-dir $(OPENEGO_MODEL_DIR)
 
-setup: $(STAMP) $(HAND_MODEL)
+# A separate venv with LeRobot's own dataset class (lerobot-dataset 0.4.4), which the export tests
+# load our LeRobot exports with. It cannot share our CPU torch: its torchvision (PyPI's, a CUDA
+# build) needs PyPI's torch of the same release, so this pip ignores the machine's CPU-only wheel
+# folder (--isolated). ~5.6 GB, ~3 min to build once (docs/exports.md).
+LEROBOT_VENV := .cache/lerobot-venv
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+PIP_CERT := $(if $(wildcard /etc/ssl/certs/ca-certificates.crt),--cert /etc/ssl/certs/ca-certificates.crt)
+$(LEROBOT_STAMP):
+	rm -rf $(LEROBOT_VENV)
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install --isolated $(PIP_CERT) --timeout 180 -q \
+		lerobot-dataset==0.4.4 torch==2.13.0 torchvision==0.28.0
+	touch $@
+
+lerobot-env: $(LEROBOT_STAMP)
+
+setup: $(STAMP) $(HAND_MODEL) $(LEROBOT_STAMP)
 
 demo: setup
 	$(VENV)/bin/openego demo --data-dir $(DATA_DIR)

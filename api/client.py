@@ -78,6 +78,10 @@ class OpenEgoClient:
                 return
             cursor = page.next_cursor
 
+    def clip(self, clip_id: str) -> ClipRow | None:
+        """The clip, or None when it is unknown or of a source this caller may not see."""
+        return self._index.clip(clip_id, sorted(self.access.visible))
+
     def joints(self, clip_id: str) -> pa.Table:
         clip = self._index.clip(clip_id, sorted(self.access.visible))
         if clip is None:  # unknown, or of a source this caller may not see: the same answer

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from openego_assets.atomic import atomic_path
+from openego_assets.atomic import atomic_write_text
 from schemas.records import LicenseInfo
 
 LICENSES_FILE = "LICENSES.md"
@@ -123,7 +123,5 @@ def write_license_files(
         (LICENSES_FILE, licenses_markdown(srcs, licenses, local_only=local_only)),
         (ATTRIBUTION_FILE, attribution_text(srcs, licenses)),
     ):
-        with atomic_path(out / name) as tmp:
-            Path(tmp).write_text(text, encoding="utf-8")
-        written.append(out / name)
+        written.append(atomic_write_text(out / name, text))
     return written
