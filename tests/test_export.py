@@ -54,11 +54,15 @@ def wh(tmp_path_factory):
             ("egodex", "add_remove_lid/0", "slice a tomato"),
         ]
     ):
-        rec = generate_recording(src, native, seed=300 + i, duration_s=4.0, fps=FPS, width=W, height=H, task=task)
+        rec = generate_recording(
+            src, native, seed=300 + i, duration_s=4.0, fps=FPS, width=W, height=H, task=task
+        )
         recs[rec.recording_id] = rec
     video = _write_video(data_dir / "videos" / "demo_0000.mp4", len(recs["hocap/demo_0000"].frames))
     recs["hocap/demo_0000"].recording.video_uri = str(video)
-    cam = fisheye.camera_model_dict([120.0, 80.0, 60.0, 0.3, -0.1, 0.05, 0, 0, 0, 1e-4, -1e-4, 0, 0, 0, 0], W, H)
+    cam = fisheye.camera_model_dict(
+        [120.0, 80.0, 60.0, 0.3, -0.1, 0.05, 0, 0, 0, 1e-4, -1e-4, 0, 0, 0, 0], W, H
+    )
     recs["hot3d/P0001_abc"].recording.camera_model = json.dumps(cam)
     write_warehouse(data_dir, recs.values(), license_manifest=True, refresh=True)
     store = KeyStore.for_data_dir(data_dir)
@@ -100,7 +104,9 @@ def _clip_span(recs, data_dir, source):
 def test_rerun_export_reads_back(wh, tmp_path):
     data_dir, recs, keys = wh
     out = tmp_path / "hocap.rrd"
-    code, text = cli("export", "rerun", "--source", "hocap", "--key", keys["hocap"], "--out", out, "--data-dir", data_dir)
+    code, text = cli(
+        "export", "rerun", "--source", "hocap", "--key", keys["hocap"], "--out", out, "--data-dir", data_dir
+    )
     assert code == 0, text
     chunks = _rrd_chunks(out)
     clips = _clip_span(recs, data_dir, "hocap")
@@ -118,7 +124,9 @@ def test_rerun_export_reads_back(wh, tmp_path):
         np.testing.assert_allclose(times, t[in_span], atol=1e-6)
         pinhole = [r for r in chunks[f"{root}/camera/image"] if r.get("Pinhole:image_from_camera")]
         np.testing.assert_allclose(
-            np.array(pinhole[0]["Pinhole:image_from_camera"][0]).reshape(3, 3).T,  # Rerun stores K column-major
+            np.array(pinhole[0]["Pinhole:image_from_camera"][0])
+            .reshape(3, 3)
+            .T,  # Rerun stores K column-major
             np.array(truth.recording.intrinsics).reshape(3, 3),
         )
         assert any(clip.label in r["TextLog:text"][0] for r in chunks[f"{root}/primitives"])
@@ -128,7 +136,9 @@ def test_rerun_export_reads_back(wh, tmp_path):
         row = rows[k]
         vis = np.flatnonzero(truth.frames.right_visible[i])
         assert row["Points3D:keypoint_ids"] == vis.tolist()
-        np.testing.assert_allclose(np.array(row["Points3D:positions"]), truth.frames.right_joints[i, vis], atol=1e-6)
+        np.testing.assert_allclose(
+            np.array(row["Points3D:positions"]), truth.frames.right_joints[i, vis], atol=1e-6
+        )
         bones = chunks[f"{root}/camera/right/bones"][k]["LineStrips3D:strips"]
         assert all(len(s) == 2 for s in bones)
     # The recording with a video gets JPEG frames (about 2 per second) that decode to its pixels.
@@ -157,7 +167,10 @@ def test_rerun_hot3d_fisheye_needs_local_only(wh, tmp_path):
     t = truth.frames.t_s
     in_span = np.flatnonzero((t >= clip.t_start) & (t <= clip.t_end))
     hand, k = next(
-        (h, k) for h in ("left", "right") for k, i in enumerate(in_span) if getattr(truth.frames, f"{h}_visible")[i].sum() >= 3
+        (h, k)
+        for h in ("left", "right")
+        for k, i in enumerate(in_span)
+        if getattr(truth.frames, f"{h}_visible")[i].sum() >= 3
     )
     rows = chunks[f"/clips/{clip.clip_id}/camera/image/{hand}"]
     i = in_span[k]
@@ -172,21 +185,56 @@ def test_rerun_hot3d_fisheye_needs_local_only(wh, tmp_path):
 def test_gates_refuse_ungranted_and_no_derivatives(wh, tmp_path):
     data_dir, _, keys = wh
     out = tmp_path / "x"
-    code, text = cli("export", "lerobot", "--source", "egodex", "--key", keys["hocap"], "--out", out, "--data-dir", data_dir)
+    code, text = cli(
+        "export",
+        "lerobot",
+        "--source",
+        "egodex",
+        "--key",
+        keys["hocap"],
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+    )
     assert code == 2 and "not granted" in text
     # Granted, but CC BY-NC-ND: converted joints are a derivative that may not be redistributed.
-    code, text = cli("export", "lerobot", "--source", "egodex", "--key", keys["all"], "--out", out, "--data-dir", data_dir)
+    code, text = cli(
+        "export", "lerobot", "--source", "egodex", "--key", keys["all"], "--out", out, "--data-dir", data_dir
+    )
     assert code == 3 and "CC-BY-NC-ND-4.0" in text and "--local-only" in text
     assert not out.exists()
     # No --source: the default grant sees every source, so egodex/hot3d clips are refused as a whole.
     code, text = cli("export", "lerobot", "--out", out, "--data-dir", data_dir)
     assert code == 3 and "egodex" in text and "hot3d" in text and not out.exists()
-    code, text = cli("export", "lerobot", "--sources-allowed", "hocap,captaincook4d", "--out", out, "--data-dir", data_dir, "--no-video")
+    code, text = cli(
+        "export",
+        "lerobot",
+        "--sources-allowed",
+        "hocap,captaincook4d",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--no-video",
+    )
     assert code == 0, text
     lic = (out / "LICENSES.md").read_text()
     assert "hocap: CC-BY-4.0" in lic and LICENSES["hocap"].license_url in lic and "egodex" not in lic
     assert LICENSES["hocap"].attribution in (out / "ATTRIBUTION").read_text()
-    code, text = cli("export", "lerobot", "--source", "egodex", "--key", keys["all"], "--local-only", "--out", out, "--data-dir", data_dir)
+    code, text = cli(
+        "export",
+        "lerobot",
+        "--source",
+        "egodex",
+        "--key",
+        keys["all"],
+        "--local-only",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+    )
     assert code == 0, text
     assert "LOCAL USE ONLY" in (out / "README.md").read_text()
     assert "Local use only" in (out / "LICENSES.md").read_text()
@@ -251,10 +299,27 @@ def _lerobot_load(root: Path, probe: int) -> dict:
 def test_lerobot_export_loads_with_lerobot(wh, tmp_path):
     data_dir, recs, keys = wh
     out = tmp_path / "lerobot_hocap"
-    code, text = cli("export", "lerobot", "--source", "hocap", "--key", keys["hocap"], "--out", out, "--data-dir", data_dir, "--no-video")
+    code, text = cli(
+        "export",
+        "lerobot",
+        "--source",
+        "hocap",
+        "--key",
+        keys["hocap"],
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--no-video",
+    )
     assert code == 0, text
     clips = _clip_span(recs, data_dir, "hocap")
-    spans = [np.flatnonzero((recs[c.recording_id].frames.t_s >= c.t_start) & (recs[c.recording_id].frames.t_s <= c.t_end)) for c in clips]
+    spans = [
+        np.flatnonzero(
+            (recs[c.recording_id].frames.t_s >= c.t_start) & (recs[c.recording_id].frames.t_s <= c.t_end)
+        )
+        for c in clips
+    ]
     total = sum(len(s) for s in spans)
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 15 and info["total_frames"] == total
@@ -297,7 +362,9 @@ def test_lerobot_recording_episodes_with_video(wh, tmp_path):
     feat = info["features"]["observation.images.camera"]
     assert feat["dtype"] == "video" and feat["shape"] == [H, W, 3]
     episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
-    assert episodes[0]["videos/observation.images.camera/to_timestamp"] == pytest.approx(len(truth.frames) / FPS)
+    assert episodes[0]["videos/observation.images.camera/to_timestamp"] == pytest.approx(
+        len(truth.frames) / FPS
+    )
     # Every frame of the mp4 is the recording's video frame at that time.
     video = out / "videos" / "observation.images.camera" / "chunk-000" / "file-000.mp4"
     cap = cv2.VideoCapture(str(video))

@@ -76,7 +76,9 @@ class Episode:
 
 
 def _hand_frames(data_dir: str | Path, source: str, recording_ids: Sequence[str]) -> pa.Table:
-    files = [str(f) for f in sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))]
+    files = [
+        str(f) for f in sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+    ]
     if not files:
         return HAND_FRAMES.empty_table()
     dataset = ds.dataset(files, schema=HAND_FRAMES, format="parquet")
@@ -109,7 +111,9 @@ def _slice(frames: HandFrames, index: np.ndarray, mask: np.ndarray) -> tuple[Han
     )
 
 
-def load_episodes(data_dir: str | Path, clips: Iterable[ClipLike], mode: EpisodeMode = "clip") -> list[Episode]:
+def load_episodes(
+    data_dir: str | Path, clips: Iterable[ClipLike], mode: EpisodeMode = "clip"
+) -> list[Episode]:
     """The episodes of the selected clips, in selection order (recordings in first-seen order)."""
     if mode not in ("clip", "recording"):
         raise ExportError(f"episode mode must be 'clip' or 'recording', not {mode!r}")
@@ -152,7 +156,9 @@ def load_episodes(data_dir: str | Path, clips: Iterable[ClipLike], mode: Episode
             f, idx = frames[c.recording_id]
             # The same span the API serves for a clip: t_start <= t_s <= t_end.
             f2, idx2 = _slice(f, idx, (f.t_s >= c.t_start) & (f.t_s <= c.t_end))
-            prims = [p for p in primitives.get(c.recording_id, []) if p.t_end >= c.t_start and p.t_start <= c.t_end]
+            prims = [
+                p for p in primitives.get(c.recording_id, []) if p.t_end >= c.t_start and p.t_start <= c.t_end
+            ]
             episodes.append(Episode(c.clip_id, recordings[c.recording_id], f2, idx2, prims, c.label))
     empty = [e.episode_id for e in episodes if len(e.frames) == 0]
     if empty:

@@ -73,7 +73,9 @@ def check_export_sources(
     return wanted
 
 
-def licenses_markdown(sources: Iterable[str], licenses: Mapping[str, LicenseInfo], *, local_only: bool) -> str:
+def licenses_markdown(
+    sources: Iterable[str], licenses: Mapping[str, LicenseInfo], *, local_only: bool
+) -> str:
     """LICENSES.md: per included source its license, URL, what it allows and its attribution."""
     lines = [
         "# Licenses of this export",

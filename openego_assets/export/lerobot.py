@@ -27,7 +27,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -81,7 +80,9 @@ def next_action(state: np.ndarray) -> np.ndarray:
 
 
 def _fixed(values: np.ndarray, dim: int) -> pa.FixedSizeListArray:
-    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(values, np.float32).reshape(-1)), dim)
+    return pa.FixedSizeListArray.from_arrays(
+        pa.array(np.ascontiguousarray(values, np.float32).reshape(-1)), dim
+    )
 
 
 def _stats(values: np.ndarray) -> dict[str, list[float]]:
@@ -104,6 +105,25 @@ def _stats(values: np.ndarray) -> dict[str, list[float]]:
     }
 
 
+def _tasks_table(tasks: dict[str, int]) -> pa.Table:
+    """meta/tasks.parquet as LeRobot reads it (`pd.read_parquet`): the task string is the pandas
+    index, `task_index` the one column. The pandas metadata says which column is the index."""
+    pandas_meta = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+    }  # fmt: skip
+    schema = pa.schema(
+        [pa.field("task_index", pa.int64()), pa.field("__index_level_0__", pa.string())],
+        metadata={b"pandas": json.dumps(pandas_meta).encode()},
+    )
+    return pa.table([list(tasks.values()), list(tasks.keys())], schema=schema)
+
+
 def _write_parquet(table: pa.Table, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path, compression="snappy")
@@ -123,7 +143,9 @@ class _VideoWriter:
         if self._w is None:
             self.size = (bgr.shape[1], bgr.shape[0])
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*VIDEO_CODEC), self.fps, self.size)
+            self._w = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter.fourcc(*VIDEO_CODEC), self.fps, self.size
+            )
             if not self._w.isOpened():
                 raise ExportError(f"{self.path}: OpenCV cannot write {VIDEO_CODEC} video here")
         assert self.size is not None
@@ -156,7 +178,9 @@ def _fps(episodes: Sequence[Episode]) -> int:
         )
     fps = rates[0]
     if abs(fps - round(fps)) > 1e-6:
-        raise ExportError(f"frame rate {fps} is not a whole number; LeRobot's info.json keeps fps as an integer")
+        raise ExportError(
+            f"frame rate {fps} is not a whole number; LeRobot's info.json keeps fps as an integer"
+        )
     return int(round(fps))
 
 
@@ -173,7 +197,7 @@ def dataset_card(
     lines = [
         "---",
         "tags: [LeRobot, openego, egocentric, hands]",
-        f"license: other  # per source, see LICENSES.md",
+        "license: other  # per source, see LICENSES.md",
         "---",
         "",
         f"# {repo_id}",
@@ -224,9 +248,13 @@ def export_lerobot(
     sources = sorted({e.source for e in episodes})
     licenses_md = gates.licenses_markdown(sources, licenses, local_only=local_only)
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "meta" / "info.json").exists())):
+    if out.exists() and (
+        not out.is_dir() or (any(out.iterdir()) and not (out / "meta" / "info.json").exists())
+    ):
         # The folder is replaced whole: never one that holds something other than an earlier export.
-        raise ExportError(f"{out}: exists and is not an earlier LeRobot export; choose an empty or new folder")
+        raise ExportError(
+            f"{out}: exists and is not an earlier LeRobot export; choose an empty or new folder"
+        )
     frames_video: list[list[np.ndarray] | None] = [None] * len(episodes)
     if video is not False:
         frames_video = [_episode_video(e) for e in episodes]
@@ -252,7 +280,9 @@ def export_lerobot(
         writer = _VideoWriter(tmp / VIDEO_PATH.format(video_key=VIDEO_KEY, chunk_index=0, file_index=0), fps)
         start = 0
         try:
-            for k, (e, names, vframes) in enumerate(zip(episodes, per_episode_tasks, frames_video, strict=True)):
+            for k, (e, names, vframes) in enumerate(
+                zip(episodes, per_episode_tasks, frames_video, strict=True)
+            ):
                 n = len(e.frames)
                 state = episode_state(e)
                 columns["state"].append(state)
@@ -356,9 +386,10 @@ def export_lerobot(
         }
         (tmp / "meta").mkdir(parents=True, exist_ok=True)
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4), encoding="utf-8")
-        task_df = pd.DataFrame({"task_index": list(tasks.values())}, index=list(tasks.keys()))
-        _write_parquet(pa.Table.from_pandas(task_df), tmp / "meta" / "tasks.parquet")
-        _write_parquet(pa.Table.from_pylist(episode_rows), tmp / EPISODES_PATH.format(chunk_index=0, file_index=0))
+        _write_parquet(_tasks_table(tasks), tmp / "meta" / "tasks.parquet")
+        _write_parquet(
+            pa.Table.from_pylist(episode_rows), tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        )
         stats = {
             STATE_KEY: _stats(state),
             ACTION_KEY: _stats(action),
@@ -367,7 +398,8 @@ def export_lerobot(
         # Python's json writes NaN (a dimension never observed) as the literal NaN, which it reads back.
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats, indent=2), encoding="utf-8")
         (tmp / "README.md").write_text(
-            dataset_card(repo_id, episodes, info, licenses_md, local_only=local_only, mode=mode), encoding="utf-8"
+            dataset_card(repo_id, episodes, info, licenses_md, local_only=local_only, mode=mode),
+            encoding="utf-8",
         )
         gates.write_license_files(tmp, sources, licenses, local_only=local_only)
     except BaseException:

@@ -67,10 +67,10 @@ def _camera(rec: rr.RecordingStream, root: str, episode: Episode) -> tuple[dict 
         size = (r.width, r.height)
     else:
         return None, "no intrinsics in the warehouse: 3D only"
-    pin = {"resolution": [float(size[0]), float(size[1])]} if size[0] and size[1] else {}
+    resolution = [float(size[0]), float(size[1])] if size[0] and size[1] else None
     rec.log(
         f"{root}/camera/image",
-        rr.Pinhole(image_from_camera=k, camera_xyz=rr.ViewCoordinates.RDF, **pin),
+        rr.Pinhole(image_from_camera=k, camera_xyz=rr.ViewCoordinates.RDF, resolution=resolution),
         static=True,
     )
     return fish, note
@@ -111,7 +111,11 @@ def _log_hands(rec: rr.RecordingStream, root: str, episode: Episode, fish: dict 
             rec.log(f"{root}/camera/{hand}/bones", rr.LineStrips3D(strips, colors=color))
             rec.log(f"{root}/camera/{hand}/visible", rr.Scalars(float(len(ids))))
             if fish is not None:
-                uv = fisheye.project_points(joints[i, ids].astype(np.float64), fish) if len(ids) else np.zeros((0, 2))
+                uv = (
+                    fisheye.project_points(joints[i, ids].astype(np.float64), fish)
+                    if len(ids)
+                    else np.zeros((0, 2))
+                )
                 rec.log(f"{root}/camera/image/{hand}", rr.Points2D(uv, colors=color, keypoint_ids=ids))
 
 
@@ -161,7 +165,11 @@ def export_rerun(
             for e in episodes:
                 root = entity_root(e, mode)
                 fish, note = _camera(rec, root, e)
-                rec.log(f"{root}/info", rr.TextDocument(_info(e, note), media_type=rr.MediaType.MARKDOWN), static=True)
+                rec.log(
+                    f"{root}/info",
+                    rr.TextDocument(_info(e, note), media_type=rr.MediaType.MARKDOWN),
+                    static=True,
+                )
                 _log_hands(rec, root, e, fish)
                 images += _log_images(rec, root, e, image_fps)
                 _log_primitives(rec, root, e)

@@ -29,7 +29,9 @@ export_app = typer.Typer(
 
 DataDir = Annotated[
     Path | None,
-    typer.Option("--data-dir", help="the platform's data directory [default: $OPENEGO_DATA_DIR or data/demo]"),
+    typer.Option(
+        "--data-dir", help="the platform's data directory [default: $OPENEGO_DATA_DIR or data/demo]"
+    ),
 ]
 Task = Annotated[str | None, typer.Option(help="clips of recordings whose task matches (as GET /v1/clips)")]
 Actor = Annotated[str | None, typer.Option(help="left_hand, right_hand, both_hands or person")]
@@ -38,7 +40,9 @@ SourceOpt = Annotated[str | None, typer.Option("--source", help="one source id")
 Key = Annotated[str | None, typer.Option("--key", help="an API key (oek_...): export what it may see")]
 Allowed = Annotated[
     str | None,
-    typer.Option("--sources-allowed", help="comma-separated sources whose licenses you accept (instead of --key)"),
+    typer.Option(
+        "--sources-allowed", help="comma-separated sources whose licenses you accept (instead of --key)"
+    ),
 ]
 LocalOnly = Annotated[
     bool,
@@ -123,12 +127,14 @@ def _select(
     return clips
 
 
-def _gate(client: OpenEgoClient, data_dir: Path, clips: list[ClipRow], local_only: bool) -> dict[str, LicenseInfo]:
+def _gate(
+    client: OpenEgoClient, data_dir: Path, clips: list[ClipRow], local_only: bool
+) -> dict[str, LicenseInfo]:
     """License facts of the included sources, after the gates (refusal: exit 3, nothing written)."""
     from api.gating import license_facts
     from openego_assets.export.gates import ExportGrant, ExportRefused, check_export_sources
 
-    licenses = {lic.source: lic for lic in license_facts(data_dir)}
+    licenses = {str(lic.source): lic for lic in license_facts(data_dir)}
     grant: ExportGrant = ExportGrant(client.access.visible, client.access.refused, local_only)
     try:
         sources = check_export_sources({c.source for c in clips}, grant, licenses)
@@ -212,7 +218,9 @@ def lerobot_cmd(
         bool | None,
         typer.Option("--video/--no-video", help="camera video [default: when every episode has one]"),
     ] = None,
-    repo_id: Annotated[str | None, typer.Option(help="the dataset's repo id [default: openego/<out name>]")] = None,
+    repo_id: Annotated[
+        str | None, typer.Option(help="the dataset's repo id [default: openego/<out name>]")
+    ] = None,
     data_dir: DataDir = None,
 ) -> None:
     """Write a LeRobotDataset v3.0 folder: joints + visibility as observation.state, next poses as action."""
