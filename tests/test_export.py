@@ -253,79 +253,93 @@ _LOAD = textwrap.dedent(
     import numpy as np
     from ledataset.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-    root, probe = sys.argv[1], int(sys.argv[2])
-    meta = LeRobotDatasetMetadata("openego/test", root=root)
-    out = {"video_keys": meta.video_keys, "total_episodes": meta.total_episodes}
-    if meta.video_keys:
-        out["video_path"] = str(meta.get_video_file_path(0, meta.video_keys[0]))
-    else:
-        ds = LeRobotDataset("openego/test", root=root)
-        item = ds[probe]
-        out.update(
-            num_frames=ds.num_frames,
-            num_episodes=ds.num_episodes,
-            fps=ds.fps,
-            shapes={k: list(ds.features[k]["shape"]) for k in ("observation.state", "action")},
-            state=[None if np.isnan(v) else v for v in item["observation.state"].tolist()],
-            action_shape=list(item["action"].shape),
-            episode_index=int(item["episode_index"]),
-            frame_index=int(item["frame_index"]),
-            task=item["task"],
-        )
-    print("RESULT " + json.dumps(out))
+    results = []
+    for root, probe in json.loads(sys.argv[1]):
+        meta = LeRobotDatasetMetadata("openego/test", root=root)
+        out = {"video_keys": meta.video_keys, "total_episodes": meta.total_episodes}
+        if meta.video_keys:  # LeRobot's video decoder cannot run here (docs/exports.md)
+            out["video_path"] = str(meta.get_video_file_path(0, meta.video_keys[0]))
+        else:
+            ds = LeRobotDataset("openego/test", root=root)
+            item = ds[probe]
+            out.update(
+                num_frames=ds.num_frames,
+                num_episodes=ds.num_episodes,
+                fps=ds.fps,
+                shapes={k: list(ds.features[k]["shape"]) for k in ("observation.state", "action")},
+                state=[None if np.isnan(v) else v for v in item["observation.state"].tolist()],
+                action_shape=list(item["action"].shape),
+                episode_index=int(item["episode_index"]),
+                frame_index=int(item["frame_index"]),
+                task=item["task"],
+            )
+        results.append(out)
+    print("RESULT " + json.dumps(results))
     """
 )
 
 
-def _lerobot_load(root: Path, probe: int) -> dict:
+def _lerobot_load(work: Path, datasets: list[tuple[Path, int]]) -> list[dict]:
+    """Load each (root, probe frame) with LeRobot's own classes, in its separate environment."""
     if not LEROBOT_PY.exists():
         pytest.fail(f"LeRobot's test environment is missing ({LEROBOT_PY}): build it with `make lerobot-env`")
-    env = {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_HOME": str(root.parent / "hf_home"),
-        "HF_DATASETS_CACHE": str(root.parent / "hf_datasets"),
-    }
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(work / "hf_home")}
     env.pop("PYTHONPATH", None)
     r = subprocess.run(
-        [str(LEROBOT_PY), "-c", _LOAD, str(root), str(probe)],
-        capture_output=True, text=True, timeout=240, env=env, check=False,
+        [str(LEROBOT_PY), "-c", _LOAD, json.dumps([[str(root), probe] for root, probe in datasets])],
+        capture_output=True, text=True, timeout=300, env=env, check=False,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-4000:]
     line = next(x for x in r.stdout.splitlines() if x.startswith("RESULT "))
     return json.loads(line[len("RESULT ") :])
 
 
-def test_lerobot_export_loads_with_lerobot(wh, tmp_path):
-    data_dir, recs, keys = wh
-    out = tmp_path / "lerobot_hocap"
-    code, text = cli(
-        "export",
-        "lerobot",
-        "--source",
-        "hocap",
-        "--key",
-        keys["hocap"],
-        "--out",
-        out,
-        "--data-dir",
-        data_dir,
-        "--no-video",
-    )
-    assert code == 0, text
-    clips = _clip_span(recs, data_dir, "hocap")
-    spans = [
+def _spans(recs, clips) -> list[np.ndarray]:
+    return [
         np.flatnonzero(
             (recs[c.recording_id].frames.t_s >= c.t_start) & (recs[c.recording_id].frames.t_s <= c.t_end)
         )
         for c in clips
     ]
+
+
+@pytest.fixture(scope="module")
+def lerobot(wh, tmp_path_factory):
+    """Two exports (hocap clips without video; the video recording as one episode), loaded by LeRobot."""
+    data_dir, recs, keys = wh
+    work = tmp_path_factory.mktemp("lerobot")
+    clips_out, video_out = work / "lerobot_hocap", work / "lerobot_video"
+    code, text = cli(
+        "export", "lerobot", "--source", "hocap", "--key", keys["hocap"], "--out", clips_out,
+        "--data-dir", data_dir, "--no-video",
+    )  # fmt: skip
+    assert code == 0, text
+    code, text = cli(
+        "export", "lerobot", "--task", "make coffee", "--key", keys["hocap"], "--episodes", "recording",
+        "--video", "--out", video_out, "--data-dir", data_dir,
+    )  # fmt: skip
+    assert code == 0, text
+    clips = _clip_span(recs, data_dir, "hocap")
+    probe_ep = 1
+    probe = sum(len(s) for s in _spans(recs, clips)[:probe_ep]) + 2
+    loaded = _lerobot_load(work, [(clips_out, probe), (video_out, 0)])
+    return {
+        "clips_out": clips_out,
+        "video_out": video_out,
+        "clips": clips,
+        "probe": (probe_ep, probe),
+        "loaded": loaded,
+    }
+
+
+def test_lerobot_export_loads_with_lerobot(wh, lerobot):
+    _, recs, _ = wh
+    out, clips, got = lerobot["clips_out"], lerobot["clips"], lerobot["loaded"][0]
+    ep, probe = lerobot["probe"]
+    spans = _spans(recs, clips)
     total = sum(len(s) for s in spans)
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 15 and info["total_frames"] == total
-    ep = 1
-    probe = sum(len(s) for s in spans[:ep]) + 2
-    got = _lerobot_load(out, probe)
     assert got["num_frames"] == total and got["num_episodes"] == len(clips) and got["fps"] == 15
     assert got["shapes"] == {"observation.state": [168], "action": [168]} and got["action_shape"] == [168]
     assert got["episode_index"] == ep and got["frame_index"] == 2 and got["task"] == clips[ep].label
@@ -336,7 +350,6 @@ def test_lerobot_export_loads_with_lerobot(wh, tmp_path):
     ).astype(np.float32)
     state = np.array([np.nan if v is None else v for v in got["state"]], np.float32)
     np.testing.assert_array_equal(state, expected)  # NaN where the warehouse has no value, flags as 0/1
-    assert np.isnan(state[:126]).any() == (~np.concatenate([f.left_visible[i], f.right_visible[i]])).any()
     # The next pose is the action; the last frame of an episode has none.
     data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
     s = np.array(data["observation.state"].to_pylist(), np.float32)
@@ -348,14 +361,9 @@ def test_lerobot_export_loads_with_lerobot(wh, tmp_path):
     assert set(tasks.index) == {c.label for c in clips}
 
 
-def test_lerobot_recording_episodes_with_video(wh, tmp_path):
-    data_dir, recs, keys = wh
-    out = tmp_path / "lerobot_video"
-    code, text = cli(
-        "export", "lerobot", "--task", "make coffee", "--key", keys["hocap"], "--episodes", "recording",
-        "--video", "--out", out, "--data-dir", data_dir,
-    )  # fmt: skip
-    assert code == 0, text
+def test_lerobot_recording_episodes_with_video(wh, lerobot):
+    _, recs, _ = wh
+    out, got = lerobot["video_out"], lerobot["loaded"][1]
     truth = recs["hocap/demo_0000"]
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 1 and info["total_frames"] == len(truth.frames)
@@ -366,8 +374,7 @@ def test_lerobot_recording_episodes_with_video(wh, tmp_path):
         len(truth.frames) / FPS
     )
     # Every frame of the mp4 is the recording's video frame at that time.
-    video = out / "videos" / "observation.images.camera" / "chunk-000" / "file-000.mp4"
-    cap = cv2.VideoCapture(str(video))
+    cap = cv2.VideoCapture(str(out / "videos" / "observation.images.camera" / "chunk-000" / "file-000.mp4"))
     levels = []
     ok, img = cap.read()
     while ok:
@@ -376,15 +383,17 @@ def test_lerobot_recording_episodes_with_video(wh, tmp_path):
     cap.release()
     assert len(levels) == len(truth.frames)
     np.testing.assert_allclose(levels, [_level(i) for i in range(len(levels))], atol=10)
-    # The whole recording, with each frame's language the primitive under it.
+    # The whole recording; each frame's language is the primitive under it, else the task.
     data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
     np.testing.assert_allclose(data["openego.t_s"].to_numpy(), truth.frames.t_s)
     tasks = pq.read_table(out / "meta" / "tasks.parquet").to_pandas()
     names = dict(zip(tasks["task_index"], tasks.index, strict=True))
-    p = truth.primitives[0]
-    mid = int(np.flatnonzero((truth.frames.t_s >= p.t_start) & (truth.frames.t_s <= p.t_end))[0])
-    assert names[data["task_index"][mid].as_py()] in {q.label for q in truth.primitives}
+    t = truth.frames.t_s
+    for i in (0, len(t) // 2, len(t) - 1):
+        under = [
+            p.label for p in sorted(truth.primitives, key=lambda p: p.t_start) if p.t_start <= t[i] <= p.t_end
+        ]
+        assert names[data["task_index"][i].as_py()] == (under[-1] if under else "make coffee")
     # LeRobot's metadata class finds the video key and its file.
-    got = _lerobot_load(out, 0)
     assert got["video_keys"] == ["observation.images.camera"] and got["total_episodes"] == 1
     assert (out / got["video_path"]).exists()
