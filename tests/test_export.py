@@ -397,3 +397,43 @@ def test_lerobot_recording_episodes_with_video(wh, lerobot):
     # LeRobot's metadata class finds the video key and its file.
     assert got["video_keys"] == ["observation.images.camera"] and got["total_episodes"] == 1
     assert (out / got["video_path"]).exists()
+
+
+def test_one_clip_by_id_and_hidden_clip_is_unknown(wh, tmp_path):
+    data_dir, recs, keys = wh
+    hocap = _clip_span(recs, data_dir, "hocap")[0]
+    egodex = _clip_span(recs, data_dir, "egodex")[0]
+    out = tmp_path / "one.rrd"
+    code, text = cli(
+        "export", "rerun", hocap.clip_id, "--key", keys["hocap"], "--out", out, "--data-dir", data_dir
+    )
+    assert code == 0, text
+    roots = {p.split("/")[2] for p in _rrd_chunks(out) if p.startswith("/clips/")}
+    assert roots == {hocap.clip_id}
+    # A clip of a source the key may not see: the same answer as an id that does not exist.
+    for clip_id in (egodex.clip_id, "bm90LWEtY2xpcA"):
+        code, text = cli(
+            "export",
+            "rerun",
+            clip_id,
+            "--key",
+            keys["hocap"],
+            "--out",
+            tmp_path / "x.rrd",
+            "--data-dir",
+            data_dir,
+        )
+        assert code == 2 and "unknown clip" in text and not (tmp_path / "x.rrd").exists()
+
+
+def test_lerobot_refuses_mixed_frame_rates(wh, tmp_path):
+    from openego_assets.export.episodes import ExportError, load_episodes
+    from openego_assets.export.lerobot import export_lerobot
+
+    data_dir, recs, _ = wh
+    episodes = load_episodes(data_dir, _clip_span(recs, data_dir, "hocap"))
+    other = next(e for e in episodes if e.recording.recording_id != episodes[0].recording.recording_id)
+    other.recording = other.recording.model_copy(update={"fps": 30.0})
+    with pytest.raises(ExportError, match="different frame rates"):
+        export_lerobot(tmp_path / "mixed", episodes, repo_id="t/mixed", licenses=LICENSES)
+    assert not (tmp_path / "mixed").exists()
