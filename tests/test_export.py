@@ -433,6 +433,13 @@ def test_lerobot_refuses_mixed_frame_rates(wh, tmp_path):
     data_dir, recs, _ = wh
     episodes = load_episodes(data_dir, _clip_span(recs, data_dir, "hocap"))
     other = next(e for e in episodes if e.recording.recording_id != episodes[0].recording.recording_id)
+    # A rate measured from timestamps is its whole rate ...
+    other.recording = other.recording.model_copy(update={"fps": 15.01})
+    info = export_lerobot(
+        tmp_path / "measured", episodes, repo_id="t/measured", licenses=LICENSES, video=False
+    )
+    assert info["fps"] == 15
+    # ... but two rates make no one dataset.
     other.recording = other.recording.model_copy(update={"fps": 30.0})
     with pytest.raises(ExportError, match="different frame rates"):
         export_lerobot(tmp_path / "mixed", episodes, repo_id="t/mixed", licenses=LICENSES)

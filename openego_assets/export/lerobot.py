@@ -169,19 +169,25 @@ def _episode_video(e: Episode) -> list[np.ndarray] | None:
     return [got[i] for i in range(len(e.frames))]
 
 
+def _nominal_fps(fps: float) -> float:
+    """A rate measured from timestamps (29.995) as the whole rate it is (30) when within 0.1%."""
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-3 * fps else fps
+
+
 def _fps(episodes: Sequence[Episode]) -> int:
-    rates = sorted({float(e.recording.fps) for e in episodes})
+    rates = sorted({_nominal_fps(float(e.recording.fps)) for e in episodes})
     if len(rates) != 1:
         raise ExportError(
             f"the selected clips have different frame rates {rates}: a LeRobot dataset has one fps; "
             "export each rate separately (e.g. with --source)"
         )
     fps = rates[0]
-    if abs(fps - round(fps)) > 1e-6:
+    if fps != round(fps):
         raise ExportError(
             f"frame rate {fps} is not a whole number; LeRobot's info.json keeps fps as an integer"
         )
-    return int(round(fps))
+    return int(fps)
 
 
 def dataset_card(
