@@ -121,18 +121,19 @@ def load_episodes(
     if not chosen:
         raise ExportError("no clip matches the selection (or none of the matches is visible to this grant)")
     by_source: dict[str, list[str]] = {}
-    for c in chosen:
-        ids = by_source.setdefault(c.source, [])
-        if c.recording_id not in ids:
-            ids.append(c.recording_id)
+    for rid, src in dict.fromkeys((c.recording_id, c.source) for c in chosen):
+        by_source.setdefault(src, []).append(rid)
     recordings: dict[str, Recording] = {}
     frames: dict[str, tuple[HandFrames, np.ndarray]] = {}
     primitives: dict[str, list[Primitive]] = {}
     for source, ids in by_source.items():
+        wanted = set(ids)
         rec_rows = warehouse.read_table(data_dir, "recordings", [source]).to_pylist()
-        recordings.update({r["recording_id"]: Recording(**r) for r in rec_rows if r["recording_id"] in ids})
+        recordings.update(
+            {r["recording_id"]: Recording(**r) for r in rec_rows if r["recording_id"] in wanted}
+        )
         for r in warehouse.read_table(data_dir, "primitives", [source]).to_pylist():
-            if r["recording_id"] in ids:
+            if r["recording_id"] in wanted:
                 primitives.setdefault(r["recording_id"], []).append(Primitive(**r))
         table = _hand_frames(data_dir, source, ids)
         rid_col = table.column("recording_id").to_numpy(zero_copy_only=False)
@@ -144,11 +145,7 @@ def load_episodes(
         raise ExportError(f"selected clips name recordings the warehouse does not hold: {missing[:5]}")
     episodes: list[Episode] = []
     if mode == "recording":
-        seen: list[str] = []
-        for c in chosen:
-            if c.recording_id not in seen:
-                seen.append(c.recording_id)
-        for rid in seen:
+        for rid in dict.fromkeys(c.recording_id for c in chosen):
             f, idx = frames[rid]
             episodes.append(Episode(rid, recordings[rid], f, idx, primitives.get(rid, [])))
     else:

@@ -94,29 +94,58 @@ def _info(episode: Episode, camera_note: str) -> str:
 
 
 def _log_hands(rec: rr.RecordingStream, root: str, episode: Episode, fish: dict | None) -> None:
+    """Every frame of both hands in one columnar send per entity (one row per frame on `time`)."""
     f = episode.frames
+    n = len(f)
+    if n == 0:
+        return
+    time_col = [rr.TimeColumn("time", duration=np.asarray(f.t_s, np.float64))]
+    parents = np.array([a for a, _ in BONES])
+    children = np.array([b for _, b in BONES])
     for hand in HANDS:
-        joints = getattr(f, f"{hand}_joints")
-        visible = getattr(f, f"{hand}_visible")
+        joints = np.asarray(getattr(f, f"{hand}_joints"), np.float32)
+        visible = np.asarray(getattr(f, f"{hand}_visible"), bool)
         color = HAND_COLORS[hand]
-        for i, t in enumerate(f.t_s):
-            rec.set_time("time", duration=float(t))
-            vis = visible[i]
-            ids = np.flatnonzero(vis)
-            rec.log(
-                f"{root}/camera/{hand}/joints",
-                rr.Points3D(joints[i, ids], colors=color, radii=JOINT_RADIUS_M, keypoint_ids=ids),
+        # Visible joints only (never an invented position), frame after frame, and how many per frame.
+        rows, ids = np.nonzero(visible)
+        counts = visible.sum(axis=1)
+        points = joints[rows, ids]
+        rec.send_columns(
+            f"{root}/camera/{hand}/joints",
+            indexes=time_col,
+            columns=rr.Points3D.columns(
+                positions=points,
+                keypoint_ids=ids.astype(np.uint16),
+                colors=np.tile(np.array(color, np.uint8), (len(points), 1)),
+                radii=np.full(len(points), JOINT_RADIUS_M, np.float32),
+            ).partition(counts),
+        )
+        both = visible[:, parents] & visible[:, children]  # (T, 20): bones with both ends visible
+        b_rows, b_idx = np.nonzero(both)
+        strips = np.stack([joints[b_rows, parents[b_idx]], joints[b_rows, children[b_idx]]], axis=1)
+        rec.send_columns(
+            f"{root}/camera/{hand}/bones",
+            indexes=time_col,
+            columns=rr.LineStrips3D.columns(
+                strips=strips, colors=np.tile(np.array(color, np.uint8), (len(strips), 1))
+            ).partition(both.sum(axis=1)),
+        )
+        rec.send_columns(
+            f"{root}/camera/{hand}/visible",
+            indexes=time_col,
+            columns=rr.Scalars.columns(scalars=counts.astype(np.float64)),
+        )
+        if fish is not None:
+            uv = fisheye.project_points(points.astype(np.float64), fish) if len(points) else np.zeros((0, 2))
+            rec.send_columns(
+                f"{root}/camera/image/{hand}",
+                indexes=time_col,
+                columns=rr.Points2D.columns(
+                    positions=uv,
+                    keypoint_ids=ids.astype(np.uint16),
+                    colors=np.tile(np.array(color, np.uint8), (len(uv), 1)),
+                ).partition(counts),
             )
-            strips = [joints[i, [a, b]] for a, b in BONES if vis[a] and vis[b]]
-            rec.log(f"{root}/camera/{hand}/bones", rr.LineStrips3D(strips, colors=color))
-            rec.log(f"{root}/camera/{hand}/visible", rr.Scalars(float(len(ids))))
-            if fish is not None:
-                uv = (
-                    fisheye.project_points(joints[i, ids].astype(np.float64), fish)
-                    if len(ids)
-                    else np.zeros((0, 2))
-                )
-                rec.log(f"{root}/camera/image/{hand}", rr.Points2D(uv, colors=color, keypoint_ids=ids))
 
 
 def _log_images(rec: rr.RecordingStream, root: str, episode: Episode, image_fps: float) -> int:
