@@ -61,6 +61,7 @@ bench: setup
 	$(PY) bench/ingest.py --json bench/results/ingest.json
 	$(PY) bench/read_egodex_holoassist.py --json bench/results/read_egodex_holoassist.json
 	$(PY) bench/detect.py --json bench/results/detect.json
+	$(PY) bench/export.py --json bench/results/export.json
 
 compose-check: setup
 	$(VENV)/bin/docker-compose -f docker-compose.yml config --quiet
