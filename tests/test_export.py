@@ -112,6 +112,9 @@ def test_rerun_export_reads_back(wh, tmp_path):
     clips = _clip_span(recs, data_dir, "hocap")
     assert clips and all(c.source == "hocap" for c in clips)
     assert "/licenses" in chunks and "hocap: CC-BY-4.0" in chunks["/licenses"][0]["TextDocument:text"][0]
+    # ... and beside the file, named after it.
+    assert (tmp_path / "hocap.LICENSES.md").read_text() == chunks["/licenses"][0]["TextDocument:text"][0]
+    assert LICENSES["hocap"].attribution in (tmp_path / "hocap.ATTRIBUTION").read_text()
     assert not any(p.startswith("/clips/") and "egodex" in p for p in chunks)
     for clip in clips:
         root = f"/clips/{clip.clip_id}"

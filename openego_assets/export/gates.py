@@ -115,9 +115,18 @@ def attribution_text(sources: Iterable[str], licenses: Mapping[str, LicenseInfo]
 
 
 def write_license_files(
-    out_dir: str | Path, sources: Iterable[str], licenses: Mapping[str, LicenseInfo], *, local_only: bool
+    out_dir: str | Path,
+    sources: Iterable[str],
+    licenses: Mapping[str, LicenseInfo],
+    *,
+    local_only: bool,
+    prefix: str = "",
 ) -> list[Path]:
-    """Write LICENSES.md and ATTRIBUTION for the included sources into out_dir; returns their paths."""
+    """Write <prefix>LICENSES.md and <prefix>ATTRIBUTION for the included sources into out_dir.
+
+    A dataset folder gets the plain names; a single file (clips.rrd) gets them beside it, named
+    after it (clips.LICENSES.md, clips.ATTRIBUTION). Returns their paths.
+    """
     out = Path(out_dir)
     srcs = sorted(set(sources))
     written = []
@@ -125,5 +134,5 @@ def write_license_files(
         (LICENSES_FILE, licenses_markdown(srcs, licenses, local_only=local_only)),
         (ATTRIBUTION_FILE, attribution_text(srcs, licenses)),
     ):
-        written.append(atomic_write_text(out / name, text))
+        written.append(atomic_write_text(out / f"{prefix}{name}", text))
     return written

@@ -187,7 +187,7 @@ def rerun_cmd(
     data_dir: DataDir = None,
 ) -> None:
     """Write a Rerun recording: camera, video frames, both hands' joints and bones, primitives, licenses."""
-    from openego_assets.export.gates import licenses_markdown
+    from openego_assets.export.gates import licenses_markdown, write_license_files
     from openego_assets.export.rerun import export_rerun
 
     episodes, licenses = _prepare(
@@ -195,10 +195,13 @@ def rerun_cmd(
         task=task, actor=actor, text=text, source=source, limit=limit,
     )  # fmt: skip
     md = licenses_markdown(licenses, licenses, local_only=local_only)
+    # The licenses first: never a recording on disk without them beside it.
+    files = write_license_files(out.parent, licenses, licenses, local_only=local_only, prefix=f"{out.stem}.")
     counts = export_rerun(out, episodes, licenses_md=md, mode=episodes_per, image_fps=image_fps)
     typer.echo(
         f"wrote {out}: {counts['episodes']} episodes, {counts['frames']} frames, {counts['images']} images "
-        f"from {', '.join(licenses)}{' (local use only)' if local_only else ''}"
+        f"from {', '.join(licenses)}{' (local use only)' if local_only else ''}; licenses: "
+        + ", ".join(str(f) for f in files)
     )
 
 
