@@ -24,7 +24,7 @@ $(HAND_MODEL): $(STAMP)
 # A separate venv with LeRobot's own dataset class (lerobot-dataset 0.4.4), which the export tests
 # load our LeRobot exports with. It cannot share our CPU torch: its torchvision (PyPI's, a CUDA
 # build) needs PyPI's torch of the same release, so this pip ignores the machine's CPU-only wheel
-# folder (--isolated). ~5.6 GB, ~3 min to build once (docs/exports.md).
+# folder (--isolated). ~5.6 GB, 3-5 min to build once (docs/exports.md).
 LEROBOT_VENV := .cache/lerobot-venv
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 PIP_CERT := $(if $(wildcard /etc/ssl/certs/ca-certificates.crt),--cert /etc/ssl/certs/ca-certificates.crt)
