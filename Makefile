@@ -37,12 +37,14 @@ $(LEROBOT_STAMP):
 
 lerobot-env: $(LEROBOT_STAMP)
 
-setup: $(STAMP) $(HAND_MODEL) $(LEROBOT_STAMP)
+setup: $(STAMP) $(HAND_MODEL)
 
 demo: setup
 	$(VENV)/bin/openego demo --data-dir $(DATA_DIR)
 
-test: setup
+# The export tests load our LeRobot datasets with LeRobot's own class (the venv above); `make demo`
+# does not need it.
+test: setup $(LEROBOT_STAMP)
 	$(VENV)/bin/pytest -n 2 -q tests
 
 # Every mutant in tests/mutation/mutants.py (a swapped joint, a transposed rotation, swapped hands,
