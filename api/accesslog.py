@@ -1,4 +1,7 @@
-"""ASGI middleware: header-count limit, no-store caching headers, and the access log.
+"""ASGI middleware: header-count limit, no-store caching headers, the worker header, the access log.
+
+`X-OpenEgo-Worker` is a random id of the server process that answered (not its pid): with
+`openego serve --workers N` it tells which worker served a request, and nothing else.
 
 One log line per request on the `openego.api.access` logger: key id (never the key), method,
 route template (never the raw path or query, which carry client input), status and duration.
@@ -12,6 +15,7 @@ import time
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.deps import LOG_SCOPE
+from api.workers import worker_tag
 
 log = logging.getLogger("openego.api.access")
 
@@ -35,6 +39,7 @@ class AccessLog:
                 headers = list(message.get("headers", []))
                 headers.append((b"cache-control", b"no-store"))
                 headers.append((b"vary", b"Accept, X-API-Key"))
+                headers.append((b"x-openego-worker", worker_tag().encode()))
                 message = {**message, "headers": headers}
             await send(message)
 

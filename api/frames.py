@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from api.locks import build_lock
 from openego_assets import warehouse
 from openego_assets.atomic import atomic_path
 from schemas.tables import HAND_FRAMES
@@ -85,6 +86,13 @@ def build_serving_frames(data_dir: str | Path, source: str) -> Path:
     final = out_dir / f"{source}-{frames_fingerprint(files)}.arrow"
     if final.exists():
         return final
+    with build_lock(out_dir / f".{source}.build.lock"):  # one builder across worker processes
+        if final.exists():
+            return final
+        return _build_serving_frames(files, out_dir, source, final)
+
+
+def _build_serving_frames(files: list[Path], out_dir: Path, source: str, final: Path) -> Path:
     rids: list[str] = []
     starts: list[int] = []
     row = 0

@@ -20,6 +20,7 @@ import pyarrow as pa
 from api.clip_ids import clip_id_sql
 from api.gating import license_facts
 from api.index_format import CLIP_COLUMNS, INDEX_FORMAT, index_path, load_fts
+from api.locks import build_lock
 from openego_assets import warehouse
 from openego_assets.atomic import replace_dir, temp_dir_for
 from schemas.sources import ACTORS, SOURCE_IDS
@@ -134,6 +135,14 @@ def build_index(
     final = index_path(data_dir, fp)
     if (final / "index.duckdb").exists() and not force:
         return final
+    # One builder at a time across worker processes; a waiter finds the winner's folder.
+    with build_lock(final.parent / ".build.lock"):
+        if (final / "index.duckdb").exists() and not force:
+            return final
+        return _build(data_dir, fp, final, memory_limit, threads)
+
+
+def _build(data_dir: str | Path, fp: str, final: Path, memory_limit: str, threads: int) -> Path:
     tmp = temp_dir_for(final)
     con = duckdb.connect(str(tmp / "index.duckdb"), config={"memory_limit": memory_limit, "threads": threads})
     try:

@@ -4,7 +4,8 @@ HTTP limits (docs/api.md, "Security model"): the h11 parser with a bounded reque
 (`max_header_bytes`; beyond it, 400 and close), a head deadline (`header_timeout_s`: a new
 connection, or a request once its first byte arrived, must deliver its whole head in time, else
 the connection is closed: no slowloris), idle keep-alive `keep_alive_s`, at most
-`max_connections` connections and running requests (beyond, 503), and no `server` header.
+`max_connections` connections and running requests (beyond, 503; per worker process), and no
+`server` header.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ class GuardedH11Protocol(H11Protocol):
     """
 
     header_timeout_s: float = 10.0
+
+    def __init__(self, config: uvicorn.Config, *args, **kwargs) -> None:
+        super().__init__(config, *args, **kwargs)
+        # From the config, not the class: a class made per setting could not be pickled into the
+        # worker processes of `--workers N`.
+        self.header_timeout_s = getattr(config, "header_timeout_s", type(self).header_timeout_s)
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         self._head_timer: asyncio.TimerHandle | None = None
@@ -69,18 +76,29 @@ class GuardedH11Protocol(H11Protocol):
         super().connection_lost(exc)
 
 
-def protocol_for(settings: ApiSettings) -> type[GuardedH11Protocol]:
-    return type("ApiH11Protocol", (GuardedH11Protocol,), {"header_timeout_s": settings.header_timeout_s})
+class ApiConfig(uvicorn.Config):
+    """uvicorn's configuration plus the request-head deadline (read by GuardedH11Protocol)."""
+
+    def __init__(self, app: FastAPI | str, *, header_timeout_s: float, **kwargs) -> None:
+        super().__init__(app, **kwargs)
+        self.header_timeout_s = header_timeout_s
 
 
-def uvicorn_config(app: FastAPI, settings: ApiSettings, *, port: int | None = None) -> uvicorn.Config:
-    return uvicorn.Config(
+def uvicorn_config(
+    app: FastAPI | str, settings: ApiSettings, *, port: int | None = None, workers: int = 1
+) -> ApiConfig:
+    """The server's configuration; with `workers` > 1, `app` is the import string of an app
+    factory (each worker process builds its own app; see api/workers.py)."""
+    return ApiConfig(
         app,
+        header_timeout_s=settings.header_timeout_s,
+        factory=isinstance(app, str),
+        workers=workers,
         host=settings.host,
         port=settings.port if port is None else port,
         log_level="warning",
         access_log=False,  # ours (api.accesslog) names the key id and the route, never the query
-        http=protocol_for(settings),
+        http=GuardedH11Protocol,
         h11_max_incomplete_event_size=settings.max_header_bytes,
         limit_concurrency=settings.max_connections,
         server_header=False,

@@ -20,7 +20,7 @@ from api.frames import ServingFrames, frames_fingerprint, source_files, sources_
 from api.index import ClipIndex
 from api.index_build import build_index, warehouse_fingerprint
 from api.keys import KeyStore
-from api.limits import InFlight, RateLimiter
+from api.limits import InFlight, RateLimiter, SharedRateLimiter
 from api.settings import ApiSettings
 
 log = logging.getLogger("openego.api")
@@ -52,7 +52,11 @@ class Service:
             if secret is not None
             else load_or_create_secret(api_dir / "server_secret")
         )
-        self.rate = RateLimiter(settings.rate_per_s, settings.rate_burst)
+        self.rate: RateLimiter | SharedRateLimiter = (
+            SharedRateLimiter(api_dir / "rate_limits.sqlite", settings.rate_per_s, settings.rate_burst)
+            if settings.workers > 1  # one budget per key across the worker processes
+            else RateLimiter(settings.rate_per_s, settings.rate_burst)
+        )
         self.in_flight = InFlight(settings.max_in_flight_per_key)
         self._limiter: anyio.CapacityLimiter | None = None
         self._index = self._open_index(build_index(self.data_dir, memory_limit=settings.duckdb_memory_limit))

@@ -26,6 +26,12 @@ class ApiSettings(BaseSettings):
     )
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
+    workers: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="server processes sharing one socket and one mapped index (`openego serve --workers`)",
+    )
     default_limit: int = Field(default=50, ge=1)
     max_limit: int = Field(default=1000, ge=1, le=1000, description="largest page a client may ask for")
     duckdb_memory_limit: str = Field(default="1GB", description="per-server DuckDB memory cap")
@@ -54,9 +60,13 @@ class ApiSettings(BaseSettings):
     query_deadline_s: float = Field(
         default=5.0, gt=0, description="a request still working after this answers 503 and stops"
     )
-    rate_per_s: float = Field(default=50.0, ge=0, description="requests a second per key (0: no limit)")
+    rate_per_s: float = Field(
+        default=50.0, ge=0, description="requests a second per key (0: no limit), all workers together"
+    )
     rate_burst: int = Field(default=100, ge=1)
-    max_in_flight_per_key: int = Field(default=4, ge=1, description="running requests per key")
+    max_in_flight_per_key: int = Field(
+        default=4, ge=1, description="running requests per key, per worker process"
+    )
     docs_assets_dir: Path | None = Field(
         default=None,
         description="folder with swagger-ui-bundle.js and swagger-ui.css for /docs; without it "

@@ -27,22 +27,17 @@ def serve(
         str | None, typer.Option(help="address to listen on [default: $OPENEGO_API_HOST or 127.0.0.1]")
     ] = None,
     port: Annotated[int | None, typer.Option(help="TCP port [default: $OPENEGO_API_PORT or 8000]")] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="server processes sharing the socket and the index [default: $OPENEGO_API_WORKERS or 1]"
+        ),
+    ] = None,
 ) -> None:
     """Serve the query API (builds the serving index first if the warehouse changed)."""
-    import logging
+    from api.workers import serve as serve_api
 
-    import uvicorn
-
-    from api.main import create_app
-    from api.server import uvicorn_config
-
-    settings = Settings.load(data_dir=data_dir).api_settings(host=host, port=port)
-    handler = logging.StreamHandler()
-    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
-    for name in ("openego.api.access", "openego.api.http"):
-        logging.getLogger(name).addHandler(handler)
-        logging.getLogger(name).setLevel(logging.INFO)
-    uvicorn.Server(uvicorn_config(create_app(settings), settings)).run()
+    serve_api(Settings.load(data_dir=data_dir).api_settings(host=host, port=port, workers=workers))
 
 
 keys_app = typer.Typer(help="API keys: create, list, revoke", no_args_is_help=True)
