@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from api.settings import ApiSettings
@@ -31,6 +31,9 @@ YAML_KEYS: dict[str, str] = {
     "mano_model_dir": "mano_dir",
     "max_quarantine_fraction": "max_quarantine_fraction",
     "api": "api",
+    "annotator_url": "annotator_url",
+    "annotator_model": "annotator_model",
+    "annotator_timeout_s": "annotator_timeout_s",
 }
 
 
@@ -53,6 +56,15 @@ class Settings(BaseSettings):
         le=1.0,
         description="above this fraction of a source's recordings quarantined, its ingest fails",
     )
+    # The vision-language annotator (`openego annotate --annotator vlm`; docs/annotators.md).
+    annotator_url: str | None = Field(
+        default=None, description="OpenAI-compatible endpoint base URL, e.g. http://127.0.0.1:8080/v1"
+    )
+    annotator_model: str | None = Field(default=None, description="model name the endpoint serves")
+    annotator_api_key: SecretStr | None = Field(
+        default=None, description="bearer key for the endpoint (never logged)"
+    )
+    annotator_timeout_s: float = Field(default=60.0, gt=0, description="seconds per answer (whole answer)")
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)
 

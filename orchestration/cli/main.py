@@ -493,11 +493,13 @@ def _print_metrics(data_dir: Path) -> None:
 
 
 def _register_subcommands() -> None:
+    from orchestration.cli.annotate_commands import register as register_annotate
     from orchestration.cli.api_commands import register as register_api
     from orchestration.cli.training_commands import register as register_training
 
     register_training(app)
     register_api(app)
+    register_annotate(app)
 
 
 _register_subcommands()
