@@ -109,6 +109,11 @@ class ClipIndex:
             for s, j in self._con.execute("SELECT source, info FROM licenses").fetchall()
         }
         self.tasks: dict[str, int] = dict(self._con.execute("SELECT task, task_id FROM tasks").fetchall())
+        # Per task id, every text the filter matches: the task as stored, plus its tasks-table
+        # names (normalized text, the source's id and name).
+        self._task_names: list[tuple[str, int]] = [(t.casefold(), i) for t, i in self.tasks.items()] + [
+            (n.casefold(), i) for i, n in self._con.execute("SELECT task_id, name FROM task_names").fetchall()
+        ]
         self._terms: dict[str, int] = dict(
             self._con.execute("SELECT term, termid FROM fts_main_texts.dict").fetchall()
         )
@@ -149,10 +154,12 @@ class ClipIndex:
     def close(self) -> None:
         self._con.close()
 
-    def task_ids(self, pattern: str) -> list[int]:
-        """Tasks whose name contains `pattern`, case-insensitively (in Python: no SQL involved)."""
+    @functools.lru_cache(maxsize=1024)  # noqa: B019 (one index per server; bounded)
+    def task_ids(self, pattern: str) -> tuple[int, ...]:
+        """Tasks whose stored task, normalized task text or source id/name contains `pattern`,
+        case-insensitively (in Python: no SQL involved)."""
         p = pattern.casefold()
-        return sorted(i for t, i in self.tasks.items() if p in t.casefold())
+        return tuple(sorted({i for t, i in self._task_names if p in t}))
 
     def data_version(self, sources: Sequence[str]) -> str:
         """Hash of the input files of `sources` only: changes when their data changes, and never

@@ -26,7 +26,7 @@ from openego_assets.atomic import replace_dir, temp_dir_for
 from schemas.sources import ACTORS, SOURCE_IDS
 
 log = logging.getLogger("openego.api.index_build")
-_INPUT_TABLES = ("recordings", "primitives", "license_manifest")
+_INPUT_TABLES = ("recordings", "primitives", "license_manifest", "tasks")
 
 
 def _input_files_hash(data_dir: str | Path, salt: str, partitions: str) -> str:
@@ -62,6 +62,14 @@ def _build_sql(data_dir: str | Path) -> list[str]:
             FROM {src["recordings"]} GROUP BY recording_id""",
         "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY task) - 1)::INTEGER AS task_id, task "
         "FROM (SELECT DISTINCT task FROM recs WHERE task IS NOT NULL)",
+        # What the `task` filter matches, per task id: the recordings' task as stored, and the
+        # tasks table's normalized text and the source's own id and name (issue 12).
+        f"""CREATE TABLE task_names AS
+            SELECT DISTINCT t.task_id, n.name
+            FROM recs r JOIN tasks t ON t.task = r.task
+            JOIN (SELECT recording_id, unnest([task_text, source_task_id, source_task_name]) AS name
+                  FROM {src["tasks"]}) n USING (recording_id)
+            WHERE n.name IS NOT NULL""",
         f"CREATE TABLE source_codes AS SELECT * FROM (VALUES {_codes(SOURCE_IDS)}) v(code, source)",
         f"CREATE TABLE actor_codes AS SELECT * FROM (VALUES {_codes(ACTORS)}) v(code, actor)",
         # Integer sort keys: sorting 3.4M rows by numbers is much cheaper than by strings.

@@ -19,6 +19,7 @@ from openego_assets.licenses import LICENSES
 from openego_assets.recording import RecordingData
 from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.render import render_recording_video
+from openego_assets.tasks import tasks_table
 from schemas.tables import LICENSE_MANIFEST, PRIMITIVES, RECORDINGS, SPLITS
 
 DEFAULT_SOURCES = ("hoi4d", "egodex", "hocap")
@@ -47,7 +48,7 @@ def write_warehouse(
     row_group_size: int | None = None,
     refresh: bool = False,
 ) -> None:
-    """Write recordings, hand_frames and primitives per source, in recording-id order.
+    """Write recordings, tasks, hand_frames and primitives per source, in recording-id order.
 
     `heldout`: also write `splits` (these ids held out, the rest train). `license_manifest`: one
     row per source from `licenses.LICENSES`. `refresh`: (re)build the catalog at the end.
@@ -59,7 +60,9 @@ def write_warehouse(
     for src, recs in sorted(by_source.items()):
         recs = sorted(recs, key=lambda r: r.recording_id)
         rows = [r.recording.model_dump() for r in recs]
-        warehouse.write_partition(data_dir, "recordings", src, pa.Table.from_pylist(rows, schema=RECORDINGS))
+        rec_table = pa.Table.from_pylist(rows, schema=RECORDINGS)
+        warehouse.write_partition(data_dir, "recordings", src, rec_table)
+        warehouse.write_partition(data_dir, "tasks", src, tasks_table(rec_table))  # as the ingest does
         prims = [p.model_dump() for r in recs for p in r.primitives]
         warehouse.write_partition(data_dir, "primitives", src, pa.Table.from_pylist(prims, schema=PRIMITIVES))
         with warehouse.partition_writer(data_dir, "hand_frames", src, row_group_size=row_group_size) as w:

@@ -30,6 +30,7 @@ import pyarrow.compute as pc
 from openego_assets import warehouse
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
+from openego_assets.tasks import tasks_table
 from openego_assets.recording import RecordingData
 from openego_assets.sources import get_reader
 from openego_assets.sources.base import RecordingRef, SourceReader
@@ -41,7 +42,7 @@ from schemas.tables import TABLES
 log = logging.getLogger(__name__)
 FLUSH_ROWS = 250_000
 # The tables one read pass of a source writes; published together or not at all.
-SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
+SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest", "tasks")
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
 
@@ -348,6 +349,7 @@ def _read_into(
     writers["primitives"].write(prims_t.sort_by([("recording_id", "ascending"), ("t_start", "ascending")]))
     writers["quarantine"].write(_records_table([q.model_dump() for q in result.quarantined], "quarantine"))
     writers["splits"].write(compute_splits(recs, config))
+    writers["tasks"].write(tasks_table(recs))
     writers["license_manifest"].write(_records_table([LICENSES[source].model_dump()], "license_manifest"))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from enum import StrEnum
 from typing import Annotated, Any, Literal
 
 import pyarrow as pa
@@ -146,6 +147,30 @@ class SplitRow(_Record):
 
     recording_id: str
     split: Split
+
+
+# --- tasks (issue 12: uniform tasks) ---------------------------------------------------------
+
+
+class TaskTextOrigin(StrEnum):
+    SOURCE_NAME = "source_name"  # normalized from the source's own task name
+    SOURCE_ID = "source_id"  # the source gives only an id; the text is that id, unchanged
+    NONE = "none"  # the source gives no task for this recording
+
+
+class TaskRow(_Record):
+    """A recording's task, the source's words and ours: the `tasks` table row
+    (built by openego_assets.tasks from the recordings; used by the API's `task` filter)."""
+
+    recording_id: str
+    source_task_id: str | None = Field(default=None, description="the source's own task id, if any")
+    source_task_name: str | None = Field(default=None, description="the source's own task name, as given")
+    task_text: str | None = Field(
+        default=None,
+        description="normalized: lower-case words, no underscores (the id where no name is known)",
+    )
+    task_text_origin: TaskTextOrigin
+    notes: str | None = Field(default=None, description="why the text is what it is, when not plain")
 
 
 class QuarantineEntry(_Record):

@@ -21,6 +21,7 @@ from schemas.records import (
     QuarantineEntry,
     Recording,
     SplitRow,
+    TaskRow,
 )
 
 __all__ = ["CONFIDENCE_TYPE", "JOINTS_TYPE", "VISIBLE_TYPE", "TABLES", "UNPARTITIONED", "ROW_MODELS"]
@@ -69,6 +70,7 @@ ROW_MODELS: dict[str, type[BaseModel]] = {
     "splits": SplitRow,
     "quarantine": QuarantineEntry,
     "evaluation_metrics": EvaluationMetricRow,
+    "tasks": TaskRow,
 }
 TABLES: dict[str, pa.Schema] = {name: arrow_schema(m) for name, m in ROW_MODELS.items()}
 UNPARTITIONED: frozenset[str] = frozenset({"evaluation_metrics"})
@@ -78,5 +80,6 @@ HAND_FRAMES = TABLES["hand_frames"]
 PRIMITIVES = TABLES["primitives"]
 LICENSE_MANIFEST = TABLES["license_manifest"]
 SPLITS = TABLES["splits"]
+TASKS = TABLES["tasks"]
 QUARANTINE = TABLES["quarantine"]
 EVALUATION_METRICS = TABLES["evaluation_metrics"]

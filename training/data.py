@@ -23,6 +23,7 @@ from openego_assets import warehouse
 from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError
+from openego_assets.tasks import read_task_texts
 from openego_assets.transforms.geometry import finite_xyz
 from schemas.joints import NUM_JOINTS
 
@@ -262,6 +263,7 @@ def load_store(
     recs = warehouse.read_table(data_dir, "recordings", sources).to_pylist()
     hf = warehouse.read_table(data_dir, "hand_frames", sources)
     prims = warehouse.read_table(data_dir, "primitives", sources).to_pylist()
+    task_texts = read_task_texts(data_dir, sources)
     if cache_dir is None:
         cache_dir = Path(data_dir) / "cache"
     video_cache = video_cache or VideoFrameCache(cache_dir, image_size)
@@ -306,7 +308,8 @@ def load_store(
         parts["j"].append(np.nan_to_num(joints, nan=0.0))
         parts["v"].append(vis)
         parts["img"].append(imgs)
-        parts["prompt"] += _prompts_for(times, prims_by_rec.get(rec["recording_id"], []), rec.get("task"))
+        task = task_texts.get(rec["recording_id"]) or rec.get("task")  # normalized (tasks table)
+        parts["prompt"] += _prompts_for(times, prims_by_rec.get(rec["recording_id"], []), task)
         kept.append(rec)
         lens.append(len(times))
     if not kept:
