@@ -30,10 +30,10 @@ import pyarrow.compute as pc
 from openego_assets import warehouse
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
-from openego_assets.tasks import tasks_table
 from openego_assets.recording import RecordingData
 from openego_assets.sources import get_reader
 from openego_assets.sources.base import RecordingRef, SourceReader
+from openego_assets.tasks import tasks_table
 from openego_assets.transforms.actors import primitive_over
 from schemas.records import PlatformConfig, Primitive, QuarantineEntry, SourceRoot
 from schemas.sources import SOURCE_IDS, Origin, Split
@@ -42,7 +42,8 @@ from schemas.tables import TABLES
 log = logging.getLogger(__name__)
 FLUSH_ROWS = 250_000
 # The tables one read pass of a source writes; published together or not at all.
-SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest", "tasks")
+SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
+SOURCE_TABLES = (*SOURCE_TABLES, "tasks")  # derived from the recordings (openego_assets/tasks.py)
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
 
