@@ -77,11 +77,36 @@ class GuardedH11Protocol(H11Protocol):
 
 
 class ApiConfig(uvicorn.Config):
-    """uvicorn's configuration plus the request-head deadline (read by GuardedH11Protocol)."""
+    """uvicorn's configuration plus the request-head deadline (read by GuardedH11Protocol) and,
+    for worker processes, the API settings: uvicorn pickles the config into each worker, whose
+    app factory (api.workers.worker_app) then reads them with `worker_settings()`."""
 
-    def __init__(self, app: FastAPI | str, *, header_timeout_s: float, **kwargs) -> None:
+    def __init__(
+        self,
+        app: FastAPI | str,
+        *,
+        header_timeout_s: float,
+        api_settings: ApiSettings | None = None,
+        **kwargs,
+    ) -> None:
         super().__init__(app, **kwargs)
         self.header_timeout_s = header_timeout_s
+        self.api_settings = api_settings
+
+    def load(self) -> None:
+        if self.api_settings is not None:
+            _WORKER_SETTINGS[:] = [self.api_settings]  # before the factory runs (in super().load)
+        super().load()
+
+
+_WORKER_SETTINGS: list[ApiSettings] = []
+
+
+def worker_settings() -> ApiSettings:
+    """The settings of this worker process (set when uvicorn loads its config)."""
+    if not _WORKER_SETTINGS:
+        raise RuntimeError("no worker settings: the app factory runs only under `openego serve --workers`")
+    return _WORKER_SETTINGS[0]
 
 
 def uvicorn_config(
@@ -92,6 +117,7 @@ def uvicorn_config(
     return ApiConfig(
         app,
         header_timeout_s=settings.header_timeout_s,
+        api_settings=settings if isinstance(app, str) else None,
         factory=isinstance(app, str),
         workers=workers,
         host=settings.host,

@@ -3,26 +3,24 @@
 The parent builds what the workers map (the clip index, the serving frames, the cursor secret)
 once, before any worker starts, then hands the listening socket to uvicorn's process supervisor,
 which spawns the workers, replaces one that dies, and stops them all on SIGTERM or SIGINT. Each
-worker builds its app with `worker_app` from the settings the parent put in its environment, and
-finds the index already there: N processes map the same files (the page cache holds them once).
+worker builds its app with `worker_app` from the parent's settings (carried in the pickled uvicorn
+config: api.server.ApiConfig), and finds the index already there: N processes map the same
+files (the page cache holds them once).
 Later rebuilds take a file lock (api/locks.py): the first worker to notice a changed warehouse
 builds, the others wait for it and map the result.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import secrets
 import sys
-from typing import Any
 
 from fastapi import FastAPI
 
 from api.settings import ApiSettings
 
-SETTINGS_ENV = "OPENEGO_API_WORKER_SETTINGS"  # the parent's resolved settings, as JSON
 _LOGGERS = ("openego.api.access", "openego.api.http", "openego.api")
 
 
@@ -35,14 +33,6 @@ def setup_logging() -> None:
         logger.handlers = [handler]
         logger.setLevel(logging.INFO)
         logger.propagate = False
-
-
-def settings_to_env(settings: ApiSettings) -> str:
-    """The settings as JSON, secret included (only ever put in the workers' own environment)."""
-    data: dict[str, Any] = settings.model_dump(mode="json")
-    if settings.cursor_secret is not None:
-        data["cursor_secret"] = settings.cursor_secret.get_secret_value()
-    return json.dumps(data)
 
 
 def prepare(settings: ApiSettings) -> None:
@@ -65,13 +55,11 @@ def worker_app() -> FastAPI:
     from uvicorn.config import STARTUP_FAILURE
 
     from api.main import create_app
+    from api.server import worker_settings
 
     setup_logging()
     try:
-        raw = os.environ.get(SETTINGS_ENV)
-        if raw is None:
-            raise RuntimeError(f"{SETTINGS_ENV} is not set: worker_app runs under `openego serve --workers`")
-        return create_app(ApiSettings(**json.loads(raw)))
+        return create_app(worker_settings())
     except Exception:
         # uvicorn's supervisor would replace a worker dying of any other code, forever; this
         # code makes it stop the server instead (the app would fail the same way every time).
@@ -94,7 +82,6 @@ def serve(settings: ApiSettings) -> None:
         uvicorn.Server(uvicorn_config(create_app(settings), settings)).run()
         return
     prepare(settings)
-    os.environ[SETTINGS_ENV] = settings_to_env(settings)  # spawned workers inherit it
     config = uvicorn_config(f"{__name__}:worker_app", settings, workers=settings.workers)
     sock = config.bind_socket()
     supervisor = Multiprocess(config, sockets=[sock])
@@ -102,7 +89,6 @@ def serve(settings: ApiSettings) -> None:
         supervisor.run()
     finally:
         sock.close()
-        os.environ.pop(SETTINGS_ENV, None)
     if any(p.exitcode == STARTUP_FAILURE for p in supervisor.processes):
         raise SystemExit("error: a worker process could not start the API (its error is logged above)")
 

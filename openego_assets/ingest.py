@@ -42,8 +42,15 @@ from schemas.tables import TABLES
 log = logging.getLogger(__name__)
 FLUSH_ROWS = 250_000
 # The tables one read pass of a source writes; published together or not at all.
-SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
-SOURCE_TABLES = (*SOURCE_TABLES, "tasks")  # derived from the recordings (openego_assets/tasks.py)
+SOURCE_TABLES = (
+    "recordings",
+    "hand_frames",
+    "primitives",
+    "quarantine",
+    "splits",
+    "license_manifest",
+    "tasks",  # derived from the recordings (openego_assets/tasks.py)
+)
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
 
