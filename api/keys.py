@@ -13,6 +13,7 @@ import os
 import secrets
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -88,6 +89,9 @@ class KeyStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._local = threading.local()
+        self._cache: dict[str, tuple[ApiKey | None, float]] = {}  # key hash -> (answer, when)
+        self._cache_state: tuple = ()
+        self._cache_lock = threading.Lock()
         if not self.path.exists():
             os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600))
         with self._connect() as con:
@@ -171,18 +175,51 @@ class KeyStore:
                 raise KeyStoreError(f"no key with id {key_id!r}")
             return self._load(con, row)
 
+    CACHE_MAX_AGE_S = 1.0
+    CACHE_MAX_KEYS = 10_000
+
+    def _files_state(self) -> tuple:
+        """(mtime, size) of the store and its WAL: every commit changes one of them."""
+        out: list[int] = []
+        for f in (self.path, self.path.with_name(self.path.name + "-wal")):
+            try:
+                st = os.stat(f)
+                out += (st.st_mtime_ns, st.st_size, st.st_ino)
+            except FileNotFoundError:
+                out += (0, 0, 0)
+        return tuple(out)
+
     def authenticate(self, key: str) -> ApiKey | None:
-        """The live (not revoked) key whose hash matches, else None."""
+        """The live (not revoked) key whose hash matches, else None.
+
+        Answers are cached while the store's files are unchanged (two stats instead of two
+        SELECTs a request) and for at most CACHE_MAX_AGE_S: a revocation applies to the next
+        request, or within that second should a commit leave size and mtime (coarse clock) alike.
+        """
         if not key.startswith(KEY_PREFIX) or len(key) > 200:
             return None
+        h = hash_key(key)
+        state, now = self._files_state(), time.monotonic()
+        with self._cache_lock:
+            if state != self._cache_state or len(self._cache) >= self.CACHE_MAX_KEYS:
+                self._cache, self._cache_state = {}, state
+            hit = self._cache.get(h)
+            if hit is not None and now - hit[1] < self.CACHE_MAX_AGE_S:
+                return hit[0]
+        found = self._lookup(h)
+        with self._cache_lock:
+            if state == self._cache_state:
+                self._cache[h] = (found, now)
+        return found
+
+    def _lookup(self, key_hash: str) -> ApiKey | None:
         # Hot path: one long-lived read connection per thread; each SELECT sees the latest commit,
         # so a revocation by `openego keys revoke` applies to the very next request.
         con = getattr(self._local, "con", None)
         if con is None:
             con = self._local.con = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
         row = con.execute(
-            f"SELECT {self._COLS} FROM api_keys WHERE key_hash = ? AND revoked_at IS NULL",
-            (hash_key(key),),
+            f"SELECT {self._COLS} FROM api_keys WHERE key_hash = ? AND revoked_at IS NULL", (key_hash,)
         ).fetchone()
         return None if row is None else self._load(con, row)
 
