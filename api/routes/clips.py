@@ -79,7 +79,13 @@ LINKS = {
 async def list_clips(
     service: ServiceDep,
     access: AccessDep,
-    task: Annotated[str | None, Query(max_length=MAX_TASK_CHARS, description="substring of the task")] = None,
+    task: Annotated[
+        str | None,
+        Query(
+            max_length=MAX_TASK_CHARS,
+            description="substring of the task: the source's name or id, or its normalized text",
+        ),
+    ] = None,
     actor: ActorParam | None = None,
     text: Annotated[str | None, Query(max_length=MAX_TEXT_CHARS)] = None,
     source: SourceParam | None = None,
