@@ -108,11 +108,13 @@ class ClipIndex:
             s: LicenseInfo(**json.loads(j))
             for s, j in self._con.execute("SELECT source, info FROM licenses").fetchall()
         }
-        self.tasks: dict[str, int] = dict(self._con.execute("SELECT task, task_id FROM tasks").fetchall())
-        # Per task id, every text the filter matches: the task as stored, plus its tasks-table
-        # names (normalized text, the source's id and name).
-        self._task_names: list[tuple[str, int]] = [(t.casefold(), i) for t, i in self.tasks.items()] + [
-            (n.casefold(), i) for i, n in self._con.execute("SELECT task_id, name FROM task_names").fetchall()
+        # Per task id (one per source and task), every text the filter matches: the task as
+        # stored, plus its tasks-table names (normalized text, the source's own id and name).
+        self._task_names: list[tuple[str, int]] = [
+            (str(n).casefold(), i)
+            for n, i in self._con.execute(
+                "SELECT task, task_id FROM tasks UNION SELECT name, task_id FROM task_names"
+            ).fetchall()
         ]
         self._terms: dict[str, int] = dict(
             self._con.execute("SELECT term, termid FROM fts_main_texts.dict").fetchall()

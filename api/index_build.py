@@ -57,16 +57,18 @@ def _build_sql(data_dir: str | Path) -> list[str]:
     src = {t: warehouse.view_source_sql(data_dir, t) for t in _INPUT_TABLES}
     return [
         f"""CREATE TEMP TABLE recs AS
-            SELECT recording_id, any_value(task) AS task,
+            SELECT recording_id, any_value(task) AS task, split_part(recording_id, '/', 1) AS source,
                    (row_number() OVER (ORDER BY recording_id))::INTEGER AS rec_ord
             FROM {src["recordings"]} GROUP BY recording_id""",
-        "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY task) - 1)::INTEGER AS task_id, task "
-        "FROM (SELECT DISTINCT task FROM recs WHERE task IS NOT NULL)",
+        # One id per (source, task): what a task filter matches in one source never depends on
+        # another source's recordings (which a key may not see).
+        "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY source, task) - 1)::INTEGER AS task_id, "
+        "source, task FROM (SELECT DISTINCT source, task FROM recs WHERE task IS NOT NULL)",
         # What the `task` filter matches, per task id: the recordings' task as stored, and the
         # tasks table's normalized text and the source's own id and name (issue 12).
         f"""CREATE TABLE task_names AS
             SELECT DISTINCT t.task_id, n.name
-            FROM recs r JOIN tasks t ON t.task = r.task
+            FROM recs r JOIN tasks t ON t.task = r.task AND t.source = r.source
             JOIN (SELECT recording_id, unnest([task_text, source_task_id, source_task_name]) AS name
                   FROM {src["tasks"]}) n USING (recording_id)
             WHERE n.name IS NOT NULL""",
@@ -81,7 +83,7 @@ def _build_sql(data_dir: str | Path) -> list[str]:
                    -- 64-bit text key: two different texts colliding has probability ~n^2/2^65
                    hash(p.label, array_to_string(coalesce(p.objects, []), ' ')) AS text_id
             FROM {src["primitives"]} p LEFT JOIN recs r USING (recording_id)
-            LEFT JOIN tasks t ON t.task = r.task
+            LEFT JOIN tasks t ON t.task = r.task AND t.source = r.source
             JOIN source_codes sc ON sc.source = split_part(p.recording_id, '/', 1)
             JOIN actor_codes ac ON ac.actor = p.actor""",
         "CREATE TABLE texts AS SELECT text_id, any_value(label) AS label, any_value(objects_text) AS objects_text "

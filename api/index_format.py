@@ -28,7 +28,7 @@ from pathlib import Path
 import duckdb
 import duckdb_extension_fts
 
-INDEX_FORMAT = 7  # 7: task_names (the tasks table) for the task filter
+INDEX_FORMAT = 7  # 7: task ids per (source, task); task_names from the tasks table
 BM25_K1 = 1.2
 BM25_B = 0.75
 WEIGHT_SCALE = 1_000_000

@@ -150,3 +150,30 @@ def test_no_task_is_none(bad):
     r = task_row("holoassist", "holoassist/x", "x", bad)
     assert r.task_text is None and r.task_text_origin == "none"
     assert pa.Table.from_pylist([r.model_dump()], schema=TASKS).num_rows == 1
+
+
+def test_task_names_of_a_hidden_source_match_nothing_visible(tmp_path):
+    """A hidden source's task id ('1', CaptainCook4D's activity id) must not select the visible
+    clips that share its task name: task ids are per (source, task)."""
+    answers = []
+    for with_hidden in (False, True):
+        d = tmp_path / f"wh{with_hidden}"
+        recs = [
+            generate_recording(
+                "egodex", "make_coffee/0", seed=1, duration_s=3.0, fps=10.0, task="make coffee"
+            )
+        ]
+        if with_hidden:
+            recs.append(
+                generate_recording(
+                    "captaincook4d", "1_7", seed=2, duration_s=3.0, fps=10.0, task="make coffee"
+                )
+            )
+        write_warehouse(d, recs, license_manifest=True, refresh=True)
+        key = KeyStore.for_data_dir(d).create("t", ["egodex"], LICENSES)[0]
+        app = create_app(ApiSettings(data_dir=d, rate_per_s=0))
+        with LiveServer(app) as srv, httpx.Client(base_url=srv.url, headers={"X-API-Key": key}) as c:
+            got = [c.get("/v1/clips", params={"task": t}).json()["items"] for t in ("1", "make coffee")]
+        answers.append(got)
+    assert answers[0] == answers[1]
+    assert answers[1][0] == [] and answers[1][1]  # the id matches nothing; the visible name still does
