@@ -186,6 +186,7 @@ def _build(data_dir: str | Path, fp: str, final: Path, memory_limit: str, thread
         raise
     con.close()
     replace_dir(tmp, final)
+    log.info("built serving index %s", final.name)
     for old in final.parent.glob("index-*"):
         if old != final:
             shutil.rmtree(old, ignore_errors=True)  # open readers keep their mapped files

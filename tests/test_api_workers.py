@@ -15,9 +15,11 @@ from api.index import ClipFilter
 from api.main import create_app
 from api.settings import ApiSettings
 from bench.server import start_server, stop_server, worker_pids
+from bench.warehouse_gen import write_warehouse
 from openego_assets.licenses import LICENSES
+from openego_assets.samples.motion import generate_recording
 
-BURST = 40  # the rate-limited key's whole budget (refill 1 token per 1000 s: none during the test)
+BURST = 100  # each key's whole budget (refill 1 token per 1000 s: none during the test)
 
 
 def _tags(url: str, n: int) -> set[str]:
@@ -41,9 +43,14 @@ def _wait(cond, timeout_s: float, what: str) -> None:
 def served(tmp_path_factory):
     data_dir = tmp_path_factory.mktemp("wh")
     _, keys = api_warehouse_with_keys(
-        data_dir, {"all": ("cmp", list(LICENSES)), "rated": ("rated", list(LICENSES))}
+        data_dir,
+        {k: (k, list(LICENSES)) for k in ("all", "rated", "poll")},
     )
-    env = {"OPENEGO_API_RATE_PER_S": "0.001", "OPENEGO_API_RATE_BURST": str(BURST)}
+    env = {
+        "OPENEGO_API_RATE_PER_S": "0.001",
+        "OPENEGO_API_RATE_BURST": str(BURST),
+        "OPENEGO_API_INDEX_CHECK_INTERVAL_S": "0.5",
+    }
     proc, url = start_server(data_dir, data_dir, workers=2, env=env)
     try:
         yield data_dir, keys, proc, url
@@ -101,13 +108,35 @@ def test_rate_budget_is_shared_by_the_workers(served):
     assert codes.count(200) == BURST and codes.count(429) == 20  # ...which is one budget, not two
 
 
+def test_a_changed_warehouse_is_rebuilt_once_and_served_by_every_worker(served):
+    data_dir, keys, _, url = served
+    log = data_dir / "server-2w.log"
+    assert log.read_text().count("built serving index") == 1  # at start, by the parent
+    rec = generate_recording("hot3d", "P0001_new", seed=7, duration_s=3.0, fps=10.0, task="make coffee")
+    write_warehouse(data_dir, [rec])  # a new source's partitions: the fingerprint changes
+    head = {"X-API-Key": keys["poll"]}
+    seen: set[str] = set()
+    deadline = time.monotonic() + 60
+    while len(seen) < 2:
+        assert time.monotonic() < deadline, f"new clips served by {len(seen)} worker(s) only"
+        with httpx.Client(base_url=url, headers=head, timeout=20) as c:
+            r = c.get("/v1/clips", params={"source": "hot3d"})
+        assert r.status_code == 200, r.text
+        if r.json()["items"]:
+            seen.add(r.headers["x-openego-worker"])
+        time.sleep(0.2)
+    assert log.read_text().count("built serving index") == 2  # one more build, not one per worker
+    assert len([p for p in (data_dir / "api").rglob("index-*") if p.is_dir()]) == 1  # the old one removed
+
+
 def test_killed_worker_is_replaced_and_sigterm_stops_all(served):
     _, _, proc, url = served
     before = worker_pids(proc.pid)
     assert len(before) == 2
     os.kill(before[0], signal.SIGKILL)
     _wait(lambda: len(set(worker_pids(proc.pid)) - set(before)) == 1, 30, "no replacement worker")
-    _wait(lambda: len(_tags(url, 30)) == 2, 60, "the replacement never answered")
+    # A fresh worker imports and maps everything again: slow on a loaded CI machine.
+    _wait(lambda: len(_tags(url, 30)) == 2, 150, "the replacement never answered")
     workers = worker_pids(proc.pid)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=20)
