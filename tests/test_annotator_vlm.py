@@ -245,6 +245,8 @@ def test_cli_without_endpoint_settings_fails_loudly(warehouse, tmp_path):
         "annotate",
         "--source",
         "hocap",
+        "--annotator",
+        "vlm",
         "--out",
         str(tmp_path / "x.parquet"),
         "--data-dir",
@@ -253,3 +255,5 @@ def test_cli_without_endpoint_settings_fails_loudly(warehouse, tmp_path):
     r = CliRunner().invoke(app, args, env={"OPENEGO_ANNOTATOR_URL": None, "OPENEGO_ANNOTATOR_MODEL": None})
     assert r.exit_code == 2 and "OPENEGO_ANNOTATOR_URL" in r.output
     assert not (tmp_path / "x.parquet").exists()
+    r = CliRunner().invoke(app, args[:3] + args[5:])  # no --annotator: it must be chosen
+    assert r.exit_code == 2 and "--annotator" in r.output

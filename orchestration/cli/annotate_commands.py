@@ -41,7 +41,7 @@ def _annotator(kind: str, settings: Settings, max_frames: int):
 def annotate(
     source: Annotated[str, typer.Option(help="source id whose recordings to annotate")],
     out: Annotated[Path, typer.Option("--out", help="Parquet file to write the primitives to")],
-    annotator: Annotated[str, typer.Option(help="vlm (settings annotator_*) or derived")] = "vlm",
+    annotator: Annotated[str, typer.Option(help="vlm (settings annotator_*) or derived (from the joints)")],
     recording: Annotated[str | None, typer.Option(help="only this recording id")] = None,
     keep_going: Annotated[
         bool,
