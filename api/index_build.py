@@ -20,12 +20,13 @@ import pyarrow as pa
 from api.clip_ids import clip_id_sql
 from api.gating import license_facts
 from api.index_format import CLIP_COLUMNS, INDEX_FORMAT, index_path, load_fts
+from api.locks import build_lock
 from openego_assets import warehouse
 from openego_assets.atomic import replace_dir, temp_dir_for
 from schemas.sources import ACTORS, SOURCE_IDS
 
 log = logging.getLogger("openego.api.index_build")
-_INPUT_TABLES = ("recordings", "primitives", "license_manifest")
+_INPUT_TABLES = ("recordings", "primitives", "license_manifest", "tasks")
 
 
 def _input_files_hash(data_dir: str | Path, salt: str, partitions: str) -> str:
@@ -56,11 +57,21 @@ def _build_sql(data_dir: str | Path) -> list[str]:
     src = {t: warehouse.view_source_sql(data_dir, t) for t in _INPUT_TABLES}
     return [
         f"""CREATE TEMP TABLE recs AS
-            SELECT recording_id, any_value(task) AS task,
+            SELECT recording_id, any_value(task) AS task, split_part(recording_id, '/', 1) AS source,
                    (row_number() OVER (ORDER BY recording_id))::INTEGER AS rec_ord
             FROM {src["recordings"]} GROUP BY recording_id""",
-        "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY task) - 1)::INTEGER AS task_id, task "
-        "FROM (SELECT DISTINCT task FROM recs WHERE task IS NOT NULL)",
+        # One id per (source, task): what a task filter matches in one source never depends on
+        # another source's recordings (which a key may not see).
+        "CREATE TABLE tasks AS SELECT (row_number() OVER (ORDER BY source, task) - 1)::INTEGER AS task_id, "
+        "source, task FROM (SELECT DISTINCT source, task FROM recs WHERE task IS NOT NULL)",
+        # What the `task` filter matches, per task id: the recordings' task as stored, and the
+        # tasks table's normalized text and the source's own id and name (issue 12).
+        f"""CREATE TABLE task_names AS
+            SELECT DISTINCT t.task_id, n.name
+            FROM recs r JOIN tasks t ON t.task = r.task AND t.source = r.source
+            JOIN (SELECT recording_id, unnest([task_text, source_task_id, source_task_name]) AS name
+                  FROM {src["tasks"]}) n USING (recording_id)
+            WHERE n.name IS NOT NULL""",
         f"CREATE TABLE source_codes AS SELECT * FROM (VALUES {_codes(SOURCE_IDS)}) v(code, source)",
         f"CREATE TABLE actor_codes AS SELECT * FROM (VALUES {_codes(ACTORS)}) v(code, actor)",
         # Integer sort keys: sorting 3.4M rows by numbers is much cheaper than by strings.
@@ -72,7 +83,7 @@ def _build_sql(data_dir: str | Path) -> list[str]:
                    -- 64-bit text key: two different texts colliding has probability ~n^2/2^65
                    hash(p.label, array_to_string(coalesce(p.objects, []), ' ')) AS text_id
             FROM {src["primitives"]} p LEFT JOIN recs r USING (recording_id)
-            LEFT JOIN tasks t ON t.task = r.task
+            LEFT JOIN tasks t ON t.task = r.task AND t.source = r.source
             JOIN source_codes sc ON sc.source = split_part(p.recording_id, '/', 1)
             JOIN actor_codes ac ON ac.actor = p.actor""",
         "CREATE TABLE texts AS SELECT text_id, any_value(label) AS label, any_value(objects_text) AS objects_text "
@@ -134,6 +145,14 @@ def build_index(
     final = index_path(data_dir, fp)
     if (final / "index.duckdb").exists() and not force:
         return final
+    # One builder at a time across worker processes; a waiter finds the winner's folder.
+    with build_lock(final.parent / ".build.lock"):
+        if (final / "index.duckdb").exists() and not force:
+            return final
+        return _build(data_dir, fp, final, memory_limit, threads)
+
+
+def _build(data_dir: str | Path, fp: str, final: Path, memory_limit: str, threads: int) -> Path:
     tmp = temp_dir_for(final)
     con = duckdb.connect(str(tmp / "index.duckdb"), config={"memory_limit": memory_limit, "threads": threads})
     try:
@@ -167,6 +186,7 @@ def build_index(
         raise
     con.close()
     replace_dir(tmp, final)
+    log.info("built serving index %s", final.name)
     for old in final.parent.glob("index-*"):
         if old != final:
             shutil.rmtree(old, ignore_errors=True)  # open readers keep their mapped files

@@ -493,6 +493,7 @@ def _print_metrics(data_dir: Path) -> None:
 
 
 def _register_subcommands() -> None:
+    from orchestration.cli.annotate_commands import register as register_annotate
     from orchestration.cli.api_commands import register as register_api
     from orchestration.cli.plot_commands import register as register_plot
     from orchestration.cli.export_commands import register as register_export
@@ -502,6 +503,7 @@ def _register_subcommands() -> None:
     register_api(app)
     register_plot(app)
     register_export(app)
+    register_annotate(app)
 
 
 _register_subcommands()
