@@ -495,8 +495,8 @@ def _print_metrics(data_dir: Path) -> None:
 def _register_subcommands() -> None:
     from orchestration.cli.annotate_commands import register as register_annotate
     from orchestration.cli.api_commands import register as register_api
-    from orchestration.cli.plot_commands import register as register_plot
     from orchestration.cli.export_commands import register as register_export
+    from orchestration.cli.plot_commands import register as register_plot
     from orchestration.cli.training_commands import register as register_training
 
     register_training(app)
