@@ -67,6 +67,15 @@ class TrainConfig(BaseModel):
     eval_horizons: list[int] = Field(default_factory=lambda: list(EVAL_HORIZONS))
     eval_stride: int = Field(default=4, ge=1, description="frames between held-out window starts")
     eval_batch_size: int = Field(default=256, ge=1)
+    # Data loader (training/stream.py, training/loaders.py)
+    loader: Literal["memory", "stream"] = Field(
+        default="memory",
+        description="memory: every recording resampled in RAM (fastest on small warehouses); "
+        "stream: recordings streamed from the Parquet files through a shuffle buffer (bounded memory)",
+    )
+    stream_buffer_recordings: int = Field(
+        default=64, ge=1, description="stream loader: resampled recordings held at once (the shuffle buffer)"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainConfig:

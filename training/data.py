@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 
 from openego_assets import warehouse
@@ -247,6 +248,44 @@ def _prompts_for(times: np.ndarray, primitives: list[dict], task: str | None) ->
     return list(out)
 
 
+def hand_arrays(hf: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """hand_frames rows -> times (N,), joints (N, 42, 3) left then right, visible (N, 42) (and finite)."""
+    t = hf.column("t_s").to_numpy()
+    lj = fixed_to_numpy(hf.column("left_joints"), (NUM_JOINTS, 3), np.float32)
+    rj = fixed_to_numpy(hf.column("right_joints"), (NUM_JOINTS, 3), np.float32)
+    lv = fixed_to_numpy(hf.column("left_visible"), (NUM_JOINTS,), bool)
+    rv = fixed_to_numpy(hf.column("right_visible"), (NUM_JOINTS,), bool)
+    j = np.concatenate([lj, rj], axis=1)
+    return t, j, np.concatenate([lv, rv], axis=1) & finite_xyz(j)
+
+
+def resample_recording(
+    rec: dict,
+    frames: tuple[np.ndarray, np.ndarray, np.ndarray],
+    primitives: list[dict],
+    *,
+    fps: float,
+    max_gap_s: float,
+    image_size: int,
+    video_cache: VideoFrameCache | None,
+    data_dir: str | Path,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]] | None:
+    """One recording's rows (sorted by frame_index) -> (times, joints 0 where invisible, visible,
+    images, prompt per frame) at `fps`; None when fewer than 2 frames result. The in-memory store
+    and the streaming loader (training/stream.py) both build their frames with this."""
+    times, joints, vis = resample_by_time(*frames, fps, max_gap_s)
+    if len(times) < 2:
+        return None
+    if video_cache is not None and rec.get("video_uri"):
+        video, vfps = video_cache.frames(resolve_uri(rec["video_uri"], data_dir))
+        idx = np.clip(np.rint(times * vfps).astype(np.int64), 0, len(video) - 1)
+        imgs = video[idx]
+    else:  # no video: a blank image, so language and state still train
+        imgs = np.zeros((len(times), 3, image_size, image_size), np.uint8)
+    prompts = _prompts_for(times, primitives, rec.get("task"))
+    return times, np.nan_to_num(joints, nan=0.0), vis, imgs, prompts
+
+
 def load_store(
     data_dir: str | Path,
     *,
@@ -274,13 +313,7 @@ def load_store(
     seg_starts = np.concatenate([[0], bounds]) if len(codes) else np.zeros(0, np.int64)
     seg_ends = np.concatenate([bounds, [len(codes)]]) if len(codes) else np.zeros(0, np.int64)
     segments = {names[codes[a]]: (int(a), int(b)) for a, b in zip(seg_starts, seg_ends, strict=True)}
-    t_all = hf.column("t_s").to_numpy()
-    lj = fixed_to_numpy(hf.column("left_joints"), (NUM_JOINTS, 3), np.float32)
-    rj = fixed_to_numpy(hf.column("right_joints"), (NUM_JOINTS, 3), np.float32)
-    lv = fixed_to_numpy(hf.column("left_visible"), (NUM_JOINTS,), bool)
-    rv = fixed_to_numpy(hf.column("right_visible"), (NUM_JOINTS,), bool)
-    j_all = np.concatenate([lj, rj], axis=1)
-    v_all = np.concatenate([lv, rv], axis=1) & finite_xyz(j_all)
+    t_all, j_all, v_all = hand_arrays(hf)
     prims_by_rec: dict[str, list[dict]] = {}
     for p in prims:
         prims_by_rec.setdefault(p["recording_id"], []).append(p)
@@ -293,20 +326,24 @@ def load_store(
         if seg is None:
             continue
         a, b = seg
-        times, joints, vis = resample_by_time(t_all[a:b], j_all[a:b], v_all[a:b], fps, max_gap_s)
-        if len(times) < 2:
+        res = resample_recording(
+            rec,
+            (t_all[a:b], j_all[a:b], v_all[a:b]),
+            prims_by_rec.get(rec["recording_id"], []),
+            fps=fps,
+            max_gap_s=max_gap_s,
+            image_size=image_size,
+            video_cache=video_cache if use_video else None,
+            data_dir=data_dir,
+        )
+        if res is None:
             continue
-        if use_video and rec.get("video_uri"):
-            video, vfps = video_cache.frames(resolve_uri(rec["video_uri"], data_dir))
-            idx = np.clip(np.rint(times * vfps).astype(np.int64), 0, len(video) - 1)
-            imgs = video[idx]
-        else:  # no video: a blank image, so language and state still train
-            imgs = np.zeros((len(times), 3, image_size, image_size), np.uint8)
+        times, joints, vis, imgs, prompts_at = res
         parts["t"].append(times)
-        parts["j"].append(np.nan_to_num(joints, nan=0.0))
+        parts["j"].append(joints)
         parts["v"].append(vis)
         parts["img"].append(imgs)
-        parts["prompt"] += _prompts_for(times, prims_by_rec.get(rec["recording_id"], []), rec.get("task"))
+        parts["prompt"] += prompts_at
         kept.append(rec)
         lens.append(len(times))
     if not kept:
@@ -356,16 +393,21 @@ def _hash_lines(lines: list[str]) -> str:
 def assign_split(store: ResampledStore, data_dir: str | Path) -> SplitAssignment:
     """Train/held-out recordings from the warehouse's `splits` table. A recording with no splits
     row yet is on neither side (it might be held out later)."""
+    return assign_split_ids(store.recording_ids, data_dir)
+
+
+def assign_split_ids(recording_ids: list[str], data_dir: str | Path) -> SplitAssignment:
+    """`assign_split` for a list of recording ids (indices into that list)."""
     rows = warehouse.read_table(data_dir, "splits").to_pylist()
     if not rows:
         raise ValueError(f"{data_dir}: the splits table is empty; materialize `splits` first")
     split = {r["recording_id"]: r["split"] for r in rows}
-    held = np.array([split.get(rid) == "heldout" for rid in store.recording_ids], bool)
-    assigned = np.array([rid in split for rid in store.recording_ids], bool)
-    groups = [rid for rid, h in zip(store.recording_ids, held, strict=True) if h]
+    held = np.array([split.get(rid) == "heldout" for rid in recording_ids], bool)
+    assigned = np.array([rid in split for rid in recording_ids], bool)
+    groups = [rid for rid, h in zip(recording_ids, held, strict=True) if h]
     lines = [
         f"{rid}:{'heldout' if h else 'train' if a else 'unassigned'}"
-        for rid, h, a in zip(store.recording_ids, held, assigned, strict=True)
+        for rid, h, a in zip(recording_ids, held, assigned, strict=True)
     ]
     return SplitAssignment(
         train=np.flatnonzero(~held & assigned),

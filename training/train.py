@@ -3,7 +3,8 @@
 The artifact holds weights.pt, config.json (the TrainConfig), data_snapshot.json (row counts,
 split hash, the recordings on each side), code_version.json (git sha when available),
 train_log.json (loss per step) and prompts.json. On CUDA it autocasts to bfloat16; under
-`torchrun` (WORLD_SIZE > 1) it wraps the model in DistributedDataParallel and only rank 0 writes.
+`torchrun` (WORLD_SIZE > 1) it wraps the model in DistributedDataParallel, each rank trains on its
+share of every global batch and only rank 0 writes (training/distributed.py; docs/training.md).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import subprocess
 import time
 import uuid
@@ -24,9 +24,12 @@ import numpy as np
 import torch
 
 from openego_assets.atomic import atomic_dir, atomic_write_text
+from training import distributed
 from training.config import TrainConfig
-from training.data import ResampledStore, SplitAssignment, assign_split, dumps, gather, load_store, snapshot
+from training.data import ResampledStore, SplitAssignment, assign_split, dumps, load_store
+from training.loaders import MemoryLoader, TrainData
 from training.model import ViLTPolicy, masked_mse
+from training.stream import StreamLoader
 from training.text import make_encoder
 
 LATEST = "LATEST"
@@ -108,11 +111,6 @@ def encode_prompts(cfg: TrainConfig, prompts: list[str]) -> np.ndarray:
     return enc.encode(prompts)
 
 
-def _distributed() -> tuple[int, int, int]:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
-
-
 def _make_model_id(cfg: TrainConfig, split_hash: str) -> str:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     digest = hashlib.sha256(f"{cfg.model_dump_json()}|{split_hash}|{uuid.uuid4()}".encode()).hexdigest()[:8]
@@ -131,15 +129,17 @@ def train_step(
     *,
     grad_clip: float,
     use_amp: bool,
+    loss_weight: float = 1.0,
 ) -> torch.Tensor:
     """One optimizer step on a batch already on the device (bfloat16 autocast when `use_amp`);
-    returns the loss. `train` runs exactly this; bench/train.py times it."""
+    returns the loss. `train` runs exactly this; bench/train.py times it. `loss_weight` scales the
+    gradient (this rank's share of the global batch's visible joints, distributed.loss_weight)."""
     device_type = b["state"].device.type
     with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=use_amp):
         pred = net(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
     loss = masked_mse(pred.float(), b["target"], b["target_mask"])
     opt.zero_grad(set_to_none=True)
-    loss.backward()
+    (loss * loss_weight if loss_weight != 1.0 else loss).backward()
     torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
     opt.step()
     return loss
@@ -149,65 +149,51 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     """Train one policy per `cfg` and write its artifact; returns where it went and the loss curve."""
     log = log or (lambda _msg: None)
     start = time.perf_counter()
-    world, rank, local_rank = _distributed()
-    if world > 1:
-        import torch.distributed as dist
-
-        backend = "nccl" if cfg.device.startswith("cuda") else "gloo"
-        dist.init_process_group(backend)
-        device = torch.device(f"cuda:{local_rank}") if backend == "nccl" else torch.device("cpu")
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
-    else:
-        device = resolve_device(cfg.device)
+    # --- distributed: process group from the torchrun environment (training/distributed.py) ---
+    env = distributed.env_from_os()
+    device = distributed.init(env, cfg.device) or resolve_device(cfg.device)
     if cfg.num_threads and device.type == "cpu":
         torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed + 1000 * rank)
 
-    store, split, fill = prepare_data(cfg)
-    text_table = torch.from_numpy(encode_prompts(cfg, store.prompts)).to(device)
-    starts = store.window_starts(split.train, min_future=1)
-    if len(starts) == 0:
-        raise ValueError(f"{cfg.data_dir}: the training recordings have no window with a future frame")
-    train_vis = store.visible[np.isin(store.frame_rec, split.train)]
-    train_j = store.joints[np.isin(store.frame_rec, split.train)][train_vis]
-    state_std = float(train_j.std()) if len(train_j) else 0.1
-    log(
-        f"{len(split.train)} train / {len(split.heldout)} held-out recordings, {len(starts)} train windows, "
-        f"{len(store.prompts)} prompts, device {device}"
-    )
+    # --- data: in-memory store or streaming loader, this rank's share of each global batch ---
+    data: TrainData
+    if cfg.loader == "stream":
+        data = StreamLoader(cfg, env)
+    else:
+        data = MemoryLoader(*prepare_data(cfg), cfg, env)
+    window_log = distributed.WindowLog(env)
+    text_table = torch.from_numpy(encode_prompts(cfg, data.prompts)).to(device)
+    log(f"{data.describe()}, device {device}, rank {env.rank} of {env.world}")
 
-    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(fill), state_std).to(device)
-    net: torch.nn.Module = model
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
-        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(data.fill), data.state_std).to(device)
+    net = distributed.wrap_model(model, env, device)
     opt = make_optimizer(model, cfg)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps))
     use_amp = cfg.amp and device.type == "cuda"
     losses: list[float] = []
     model.train()
     for step in range(cfg.steps):
-        batch = gather(store, rng.choice(starts, cfg.batch_size), cfg.horizon, cfg.state_history)
+        batch, window_ids, window_starts = data.next_batch()
+        window_log.add(window_ids, window_starts)
         b = batch.to_torch(device, non_blocking=device.type == "cuda")
-        loss = train_step(net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp)
+        weight = distributed.loss_weight(b["target_mask"], env)  # 1.0 in one process
+        loss = train_step(
+            net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp, loss_weight=weight
+        )
         sched.step()
-        losses.append(float(loss.detach()))
+        losses.append(distributed.global_loss(loss, weight, env))
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             log(f"step {step:5d}  loss {losses[-1]:.6f}  lr {sched.get_last_lr()[0]:.2e}")
 
-    snap = snapshot(store, split)
-    model_id = _make_model_id(cfg, split.hash)
+    snap = data.snapshot()
+    # --- distributed: one model id (rank 0's), only rank 0 writes the artifact ---
+    model_id = distributed.broadcast_str(_make_model_id(cfg, snap["split_hash"]), env)
     out = models_dir(cfg.data_dir) / model_id
-    if rank == 0:
-        save_artifact(out, model, cfg, snap, store.prompts, losses, time.perf_counter() - start)
-    if world > 1:
-        import torch.distributed as dist
-
-        dist.barrier()
-        dist.destroy_process_group()
+    window_log.write()
+    if env.is_main:
+        save_artifact(out, model, cfg, snap, data.prompts, losses, time.perf_counter() - start)
+    distributed.teardown(env)
     log(f"wrote {out}")
     return TrainResult(model_id, out, losses, time.perf_counter() - start, snap)
 

@@ -1,0 +1,246 @@
+"""Distributed training run for real (torchrun, 2 CPU processes, gloo) and the streaming loader
+(training/stream.py) against the in-memory store, on real small warehouses."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+from training_helpers import TINY_MODEL
+
+from bench.warehouse_gen import build_sample_warehouse
+from openego_assets import warehouse
+from openego_assets.errors import ReaderError
+from training.config import TrainConfig
+from training.data import gather
+from training.distributed import DEBUG_WINDOWS_ENV, DistEnv, GlobalBatchSampler
+from training.stream import StreamLoader, hand_frame_files
+from training.train import models_dir, prepare_data, train
+
+REPO = Path(__file__).resolve().parent.parent
+TINY = dict(TINY_MODEL, horizon=8, text_encoder="hash", dropout=0.0, modality_dropout=0.0)
+
+
+@pytest.fixture(scope="module")
+def wh(tmp_path_factory) -> Path:
+    """6 recordings of 5 s at 30 fps over three sources (2 held out); the first two with video."""
+    d = tmp_path_factory.mktemp("wh")
+    build_sample_warehouse(
+        d, num_recordings=6, duration_s=5.0, width=96, height=72, heldout_every=3, num_videos=2, seed=3
+    )
+    return d
+
+
+def _memory_windows(cfg: TrainConfig) -> dict[tuple[str, int], tuple]:
+    store, split, _ = prepare_data(cfg)
+    starts = store.window_starts(split.train, min_future=1)
+    b = gather(store, starts, cfg.horizon, cfg.state_history)
+    out = {}
+    for i, s in enumerate(starts):
+        r = int(b.recording[i])
+        key = (store.recording_ids[r], int(s - store.rec_start[r]))
+        out[key] = (b, i, store.prompts[b.prompt_id[i]])
+    return out
+
+
+def _stream_windows(loader: StreamLoader, batch_size: int) -> dict[tuple[str, int], tuple]:
+    out: dict[tuple[str, int], tuple] = {}
+    for b, ids, starts in loader.iter_batches(batch_size, epochs=1):
+        for i, (rid, s) in enumerate(zip(ids, starts, strict=True)):
+            key = (rid, int(s))
+            assert key not in out, f"window {key} drawn twice in one epoch"
+            out[key] = (b, i, loader.prompts[b.prompt_id[i]])
+    return out
+
+
+def _assert_same_windows(mem: dict, got: dict) -> None:
+    assert set(got) == set(mem)
+    for key, (bm, i, pm) in mem.items():
+        bs, j, ps = got[key]
+        assert ps == pm, key
+        for f in ("image", "state_visible", "target_mask"):
+            np.testing.assert_array_equal(getattr(bs, f)[j], getattr(bm, f)[i], err_msg=f"{key} {f}")
+        for f in ("state", "base", "previous", "target"):
+            np.testing.assert_allclose(getattr(bs, f)[j], getattr(bm, f)[i], atol=1e-6, err_msg=f"{key} {f}")
+
+
+# --- streaming loader --------------------------------------------------------------------------
+
+
+def test_stream_yields_the_in_memory_windows_in_a_bounded_buffer(wh: Path) -> None:
+    cfg = TrainConfig(data_dir=str(wh), **TINY)
+    mem = _memory_windows(cfg)
+    loader = StreamLoader(cfg, buffer_recordings=2)
+    got = _stream_windows(loader, 16)
+    _assert_same_windows(mem, got)
+    heldout = set(loader.snapshot()["heldout_recordings"])
+    assert len(heldout) == 2 and not heldout & {rid for rid, _ in got}  # the split is respected
+    assert loader.max_buffered == 2  # never more recordings in memory than the buffer
+    store, split, fill = prepare_data(cfg)
+    np.testing.assert_allclose(loader.fill, fill, atol=1e-6)
+    assert loader.prompts == store.prompts
+    from training.data import snapshot
+
+    mem_snap = snapshot(store, split)
+    snap = loader.snapshot()
+    for k in ("row_counts", "resampled_frames", "split_hash", "train_recordings", "heldout_recordings"):
+        assert snap[k] == mem_snap[k], k
+
+
+def test_ranks_stream_disjoint_recordings_that_cover_the_training_side(wh: Path) -> None:
+    cfg = TrainConfig(data_dir=str(wh), **TINY)
+    per_rank = [
+        _stream_windows(StreamLoader(cfg, DistEnv(2, r, r), buffer_recordings=3), 8) for r in range(2)
+    ]
+    recs = [{rid for rid, _ in w} for w in per_rank]
+    assert recs[0] and recs[1] and not recs[0] & recs[1]
+    _assert_same_windows(_memory_windows(cfg), {**per_rank[0], **per_rank[1]})
+
+
+def test_stream_reads_the_sharded_layout_and_row_groups_split_inside_recordings(
+    wh: Path, tmp_path: Path
+) -> None:
+    """hand_frames/source=<id>/shard=<k>/part-*.parquet with 50-row row groups (recordings cross them)."""
+    d = tmp_path / "wh"
+    shutil.copytree(wh, d, ignore=shutil.ignore_patterns("cache", "models"))
+    base = warehouse.table_dir(d, "hand_frames")
+    for src, f in hand_frame_files(d):
+        table = pq.read_table(f)
+        f.unlink()
+        ids = table.column("recording_id").to_pylist()
+        cut = ids.index(ids[-1])  # the last recording goes to shard 1
+        for k, part in enumerate([table.slice(0, cut), table.slice(cut)]):
+            out = base / f"source={src}" / f"shard={k}" / "part-00000.parquet"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(part, out, row_group_size=50)
+    assert all("shard=" in str(f) for _, f in hand_frame_files(d))
+    # (warehouse.read_table, and so load_store, reads source=<id>/*.parquet only: compare with the original)
+    mem = _memory_windows(TrainConfig(data_dir=str(wh), **TINY))
+    loader = StreamLoader(TrainConfig(data_dir=str(d), **TINY), buffer_recordings=1)
+    _assert_same_windows(mem, _stream_windows(loader, 5))
+    assert loader.max_buffered == 1
+
+
+def test_stream_rejects_rows_of_a_recording_that_are_not_contiguous(wh: Path, tmp_path: Path) -> None:
+    d = tmp_path / "wh"
+    shutil.copytree(wh, d, ignore=shutil.ignore_patterns("cache", "models"))
+    src, f = hand_frame_files(d)[0]
+    table = pq.read_table(f)
+    ids = table.column("recording_id").to_pylist()
+    first = ids.count(ids[0])
+    # rows of recording 0, then recording 1, then the rest of recording 0's rows
+    order = list(range(first // 2)) + list(range(first, len(ids))) + list(range(first // 2, first))
+    pq.write_table(table.take(pa.array(order)), f)
+    with pytest.raises(ReaderError, match="not contiguous") as e:
+        StreamLoader(TrainConfig(data_dir=str(d), **TINY))
+    assert str(f) in str(e.value)
+
+
+def test_global_batch_sampler_ranks_slice_the_one_process_batch() -> None:
+    one = GlobalBatchSampler(100, 8, DistEnv(), seed=3)
+    ranks = [GlobalBatchSampler(100, 4, DistEnv(2, r), seed=3) for r in range(2)]
+    for _ in range(30):  # crosses several epoch boundaries
+        a, b = ranks[0].next(), ranks[1].next()
+        assert sorted(np.concatenate([a, b]).tolist()) == sorted(one.next().tolist())
+    sampler = GlobalBatchSampler(100, 10, DistEnv(), seed=3)
+    seen = np.concatenate([sampler.next() for _ in range(10)])
+    assert sorted(seen.tolist()) == list(range(100))  # one epoch: every window once
+
+
+def test_train_with_the_stream_loader_writes_an_artifact(wh: Path, tmp_path: Path) -> None:
+    d = tmp_path / "wh"
+    shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
+    res = train(TrainConfig(data_dir=str(d), loader="stream", steps=3, batch_size=8, **TINY))
+    assert len(res.losses) == 3 and np.isfinite(res.losses).all()
+    snap = json.loads((res.model_dir / "data_snapshot.json").read_text())
+    assert snap["loader"] == "stream" and len(snap["train_recordings"]) == 4
+
+
+# --- torchrun, 2 processes -----------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _torchrun(nproc: int, cfg_file: Path, debug_dir: Path, timeout_s: float = 240) -> str:
+    port = _free_port()
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc_per_node", str(nproc),
+        "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--max-restarts", "0",
+        "-m", "training.train_cli", "--config", str(cfg_file),
+    ]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1", **{DEBUG_WINDOWS_ENV: str(debug_dir)})
+    env.setdefault("GLOO_SOCKET_IFNAME", "lo")
+    proc = subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # torchrun and its workers
+            proc.wait(timeout=30)
+    assert proc.returncode == 0, out
+    return out
+
+
+def test_torchrun_two_processes_match_one_process_with_the_combined_batch(
+    wh: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fields = dict(TINY, steps=3, warmup_steps=1, seed=5, use_image=True)
+    two_dir, one_dir = tmp_path / "two", tmp_path / "one"
+    for d in (two_dir, one_dir):
+        shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
+    cfg_file = tmp_path / "two.json"
+    cfg_file.write_text(json.dumps(dict(fields, data_dir=str(two_dir), batch_size=4)))
+    out = _torchrun(2, cfg_file, tmp_path / "debug")
+    assert "model_id" in out
+
+    monkeypatch.setenv(DEBUG_WINDOWS_ENV, str(tmp_path / "debug1"))
+    one = train(TrainConfig(data_dir=str(one_dir), batch_size=8, **fields))
+
+    # Only rank 0 wrote: exactly one artifact (and LATEST pointing at it).
+    entries = sorted(p.name for p in models_dir(two_dir).iterdir())
+    assert len(entries) == 2 and "LATEST" in entries, entries
+    artifact = models_dir(two_dir) / (models_dir(two_dir) / "LATEST").read_text().strip()
+    assert artifact.is_dir()
+
+    # Gradients were averaged: the same parameters (and losses) as one process, combined batch.
+    two_w = torch.load(artifact / "weights.pt", weights_only=True)
+    one_w = torch.load(one.model_dir / "weights.pt", weights_only=True)
+    assert two_w.keys() == one_w.keys()
+    for k in one_w:
+        torch.testing.assert_close(two_w[k], one_w[k], atol=1e-5, rtol=1e-4, msg=k)
+    assert one_w["type_embed"].abs().sum() > 0  # starts at zero: the runs did train
+    losses = json.loads((artifact / "train_log.json").read_text())["losses"]
+    np.testing.assert_allclose(losses, one.losses, rtol=1e-4)
+
+    # The ranks saw disjoint windows each step; together, the one-process batch.
+    logs = [json.loads((tmp_path / "debug" / f"windows-rank{r}.json").read_text())["steps"] for r in range(2)]
+    single = json.loads((tmp_path / "debug1" / "windows-rank0.json").read_text())["steps"]
+    assert len(logs[0]) == len(logs[1]) == len(single) == 3
+    for step in range(3):
+        w0 = {tuple(w) for w in logs[0][step]}
+        w1 = {tuple(w) for w in logs[1][step]}
+        assert len(w0) == len(w1) == 4 and not w0 & w1
+        assert w0 | w1 == {tuple(w) for w in single[step]}

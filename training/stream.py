@@ -1,0 +1,385 @@
+"""Streaming training windows from the warehouse's hand_frames Parquet files, in bounded memory.
+
+The in-memory loader (`data.load_store`) resamples and concatenates every recording; this one
+holds at most `buffer_recordings` resampled recordings (plus one Parquet record batch) at a time:
+
+1. A statistics pass streams every recording once (joints only, no video) for what needs the
+   whole training side: the input fill (mean visible position per joint), the state scale, the
+   prompt vocabulary, which recordings have >= 2 frames (for the split hash and snapshot).
+2. Batches: the rank's training recordings are read unit by unit (runs of row groups that no
+   recording crosses, found from the row-group statistics of recording_id, in a seeded order per
+   epoch), a recording at a time; each is resampled with the same `data.resample_recording` the
+   in-memory store uses and joins a shuffle buffer of K recordings; a batch draws windows uniformly
+   without replacement from the buffer's remaining windows; a recording leaves the buffer when all
+   its windows were drawn. Every window of every training recording is drawn once per epoch.
+
+Files: every `*.parquet` under warehouse/hand_frames/ below a `source=<id>` folder (any depth, so
+`source=<id>/part-*.parquet` and `source=<id>/shard=<k>/part-*.parquet` both work). The writers
+keep one recording's rows contiguous and sorted; a recording whose rows come back non-contiguous
+is an error naming the file. Ranks own disjoint blocks of the sorted training recording ids
+(`distributed.shard_ids`) and skip row groups holding none of theirs.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from openego_assets import warehouse
+from openego_assets.errors import ReaderError
+from training.config import TrainConfig
+from training.data import (
+    Batch,
+    ResampledStore,
+    SplitAssignment,
+    VideoFrameCache,
+    assign_split_ids,
+    gather,
+    hand_arrays,
+    resample_by_time,
+    resample_recording,
+)
+from training.data import (
+    _prompts_for as prompts_for,
+)
+from training.distributed import DistEnv, shard_ids
+
+_COLUMNS = [
+    "recording_id",
+    "frame_index",
+    "t_s",
+    "left_joints",
+    "right_joints",
+    "left_visible",
+    "right_visible",
+]
+_READ_BATCH_ROWS = 8192
+_DEFAULT_FILL = np.array([0.0, 0.1, 0.45])  # as data.ResampledStore.fill_value
+
+
+def hand_frame_files(data_dir: str | Path, sources: list[str] | None = None) -> list[tuple[str, Path]]:
+    """(source, file) of every hand_frames Parquet file, sorted by path; temp folders skipped."""
+    base = warehouse.table_dir(data_dir, "hand_frames")
+    out = []
+    for f in sorted(base.rglob("*.parquet")):
+        parts = f.relative_to(base).parts
+        if any(p.startswith(".") for p in parts):
+            continue
+        src = next((p.split("=", 1)[1] for p in parts[:-1] if p.startswith("source=")), None)
+        if src is None:
+            raise ReaderError(str(f), "hand_frames file outside a source=<id> folder")
+        if sources is None or src in sources:
+            out.append((src, f))
+    return out
+
+
+@dataclass(frozen=True)
+class ReadUnit:
+    """Row groups of one file that no recording crosses out of; [first_id, last_id] by statistics."""
+
+    path: Path
+    row_groups: tuple[int, ...]
+    first_id: str | None  # None: no statistics, the unit may hold any id
+    last_id: str | None
+
+    def may_hold(self, wanted_sorted: list[str]) -> bool:
+        if self.first_id is None or self.last_id is None:
+            return True
+        i = bisect.bisect_left(wanted_sorted, self.first_id)
+        return i < len(wanted_sorted) and wanted_sorted[i] <= self.last_id
+
+
+def read_units(path: Path) -> list[ReadUnit]:
+    """Split a file into runs of row groups, merging neighbours that share a boundary recording."""
+    meta = pq.ParquetFile(path).metadata
+    col = meta.schema.to_arrow_schema().get_field_index("recording_id")
+    units: list[list] = []  # [row groups, first, last]
+    for g in range(meta.num_row_groups):
+        if meta.row_group(g).num_rows == 0:
+            continue
+        st = meta.row_group(g).column(col).statistics
+        if st is None or not st.has_min_max:
+            return [ReadUnit(path, tuple(range(meta.num_row_groups)), None, None)]
+        lo, hi = str(st.min), str(st.max)
+        if units and units[-1][2] >= lo:  # the previous row group ends inside (or after) this one
+            units[-1][0].append(g)
+            units[-1][2] = max(units[-1][2], hi)
+        else:
+            units.append([[g], lo, hi])
+    return [ReadUnit(path, tuple(gs), lo, hi) for gs, lo, hi in units]
+
+
+def iter_recording_rows(
+    units: list[ReadUnit], wanted: set[str], seen: set[str] | None = None
+) -> Iterator[tuple[str, pa.Table]]:
+    """(recording_id, its rows sorted by frame_index) for each wanted recording in `units`, in order.
+
+    Holds one record batch plus the rows of the current recording. `seen`: ids already yielded
+    (a recording that comes back is not contiguous: an error)."""
+    seen = set() if seen is None else seen
+    wanted_sorted = sorted(wanted)
+    for unit in units:
+        if not unit.may_hold(wanted_sorted):
+            continue
+        current: str | None = None
+        pieces: list[pa.Table] = []
+        pf = pq.ParquetFile(unit.path)
+        for rb in pf.iter_batches(
+            batch_size=_READ_BATCH_ROWS, row_groups=list(unit.row_groups), columns=_COLUMNS
+        ):
+            ids = rb.column(0).to_numpy(zero_copy_only=False)
+            cuts = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+            bounds = [0, *cuts.tolist(), len(ids)]
+            table = pa.Table.from_batches([rb])
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+                rid = str(ids[a])
+                if rid != current:
+                    if current is not None and pieces:
+                        yield current, _sorted_rows(pieces)
+                    pieces = []
+                    current = rid
+                    if rid in wanted:
+                        if rid in seen:
+                            raise ReaderError(str(unit.path), f"rows of recording {rid!r} are not contiguous")
+                        seen.add(rid)
+                if rid in wanted:
+                    pieces.append(table.slice(a, b - a))
+        if current is not None and pieces:
+            yield current, _sorted_rows(pieces)
+
+
+def _sorted_rows(pieces: list[pa.Table]) -> pa.Table:
+    t = pa.concat_tables(pieces)
+    fi = t.column("frame_index").to_numpy()
+    if len(fi) > 1 and not (np.diff(fi) > 0).all():
+        t = t.take(pc.sort_indices(t, [("frame_index", "ascending")]))
+    return t
+
+
+@dataclass
+class StreamStats:
+    """What the statistics pass found (identical on every rank: it reads every recording)."""
+
+    kept_ids: list[str]  # recordings with >= 2 resampled frames, sorted (as load_store's store)
+    split: SplitAssignment  # indices into kept_ids
+    fill: np.ndarray  # (42, 3) float32
+    state_std: float
+    prompts: list[str]
+    resampled_frames: int
+    train_windows: int
+    row_counts: dict[str, int]
+
+
+class StreamLoader:
+    """Batches of training windows for one rank, streamed from the warehouse (see the module doc)."""
+
+    def __init__(self, cfg: TrainConfig, env: DistEnv | None = None, *, buffer_recordings: int | None = None):
+        self.cfg = cfg
+        self.env = env or DistEnv()
+        self.buffer_recordings = buffer_recordings or cfg.stream_buffer_recordings
+        self.data_dir = cfg.data_dir
+        recs = warehouse.read_table(cfg.data_dir, "recordings", cfg.sources).to_pylist()
+        self.recordings = {r["recording_id"]: r for r in recs}
+        self.primitives: dict[str, list[dict]] = {}
+        for p in warehouse.read_table(cfg.data_dir, "primitives", cfg.sources).to_pylist():
+            self.primitives.setdefault(p["recording_id"], []).append(p)
+        self.files = hand_frame_files(cfg.data_dir, cfg.sources)
+        self.units = [u for _, f in self.files for u in read_units(f)]
+        self.video_cache = (
+            VideoFrameCache(Path(cfg.data_dir) / "cache", cfg.image_size) if cfg.use_image else None
+        )
+        self.stats = self._statistics(len(recs))
+        self.prompts = self.stats.prompts
+        self.fill = self.stats.fill
+        self.state_std = self.stats.state_std
+        self._lookup = {p: i for i, p in enumerate(self.prompts)}
+        train_ids = [self.stats.kept_ids[i] for i in self.stats.split.train]
+        self.rank_ids = shard_ids(train_ids, self.env)
+        self._index = {rid: i for i, rid in enumerate(self.stats.kept_ids)}
+        self._rng = np.random.default_rng([cfg.seed, self.env.rank, 7])
+        self._batches: Iterator[tuple[Batch, list[str], np.ndarray]] | None = None
+        self.max_buffered = 0  # most recordings held at once (tests and the bench check the bound)
+
+    # --- statistics pass ---------------------------------------------------------------------
+
+    def _statistics(self, n_recordings: int) -> StreamStats:
+        split_rows = warehouse.read_table(self.data_dir, "splits").to_pylist()
+        if not split_rows:
+            raise ValueError(f"{self.data_dir}: the splits table is empty; materialize `splits` first")
+        train_side = {r["recording_id"] for r in split_rows if r["split"] == "train"}
+        tot = np.zeros((2 * 21, 3))
+        cnt = np.zeros(2 * 21)
+        s1 = s2 = 0.0
+        n_vis = 0
+        kept: list[str] = []
+        prompts: set[str] = set()
+        frames = windows = 0
+        cfg = self.cfg
+        for rid, rows in iter_recording_rows(self.units, set(self.recordings)):
+            times, joints, vis = resample_by_time(*hand_arrays(rows), cfg.fps, cfg.max_gap_s)
+            if len(times) < 2:
+                continue
+            kept.append(rid)
+            frames += len(times)
+            prompts.update(prompts_for(times, self.primitives.get(rid, []), self.recordings[rid].get("task")))
+            if rid in train_side:
+                windows += len(times) - 1
+                j = np.where(vis[..., None], np.nan_to_num(joints, nan=0.0), 0.0).astype(np.float64)
+                tot += j.sum(0)
+                cnt += vis.sum(0)
+                s1 += float(j.sum())
+                s2 += float((j * j).sum())
+                n_vis += int(vis.sum()) * 3
+        if not kept:
+            raise ValueError(f"{self.data_dir}: the warehouse has no recording with hand frames to train on")
+        kept.sort()
+        split = assign_split_ids(kept, self.data_dir)
+        if len(split.train) == 0:
+            raise ValueError(f"{self.data_dir}: no training recordings in the splits table")
+        fill = np.where(cnt[:, None] > 0, tot / np.maximum(cnt, 1)[:, None], _DEFAULT_FILL).astype(np.float32)
+        std = float(np.sqrt(max(s2 / n_vis - (s1 / n_vis) ** 2, 0.0))) if n_vis else 0.1
+        hf_rows = sum(pq.ParquetFile(f).metadata.num_rows for _, f in self.files)
+        counts = {
+            "recordings": n_recordings,
+            "hand_frames": hf_rows,
+            "primitives": sum(map(len, self.primitives.values())),
+        }
+        return StreamStats(kept, split, fill, std, sorted(prompts), frames, windows, counts)
+
+    # --- recordings -> shuffle buffer -> batches -----------------------------------------------
+
+    def _recordings(self, epoch: int) -> Iterator[tuple[str, ResampledStore]]:
+        """This rank's training recordings, one resampled single-recording store at a time."""
+        order = np.random.default_rng([self.cfg.seed, epoch, 11]).permutation(len(self.units))
+        units = [self.units[i] for i in order]
+        cfg = self.cfg
+        for rid, rows in iter_recording_rows(units, set(self.rank_ids)):
+            rec = self.recordings[rid]
+            res = resample_recording(
+                rec,
+                hand_arrays(rows),
+                self.primitives.get(rid, []),
+                fps=cfg.fps,
+                max_gap_s=cfg.max_gap_s,
+                image_size=cfg.image_size,
+                video_cache=self.video_cache,
+                data_dir=self.data_dir,
+            )
+            if res is None:
+                continue
+            times, joints, vis, imgs, prompts = res
+            n = len(times)
+            store = ResampledStore(
+                recording_ids=[rid],
+                sources=[rec["source"]],
+                subjects=[rec.get("subject")],
+                environments=[rec.get("environment")],
+                rec_start=np.zeros(1, np.int64),
+                rec_len=np.array([n], np.int64),
+                frame_rec=np.zeros(n, np.int64),
+                t_s=times,
+                joints=joints.astype(np.float32),
+                visible=vis,
+                images=imgs,
+                prompt_id=np.asarray([self._lookup[p] for p in prompts], np.int32),
+                prompts=self.prompts,
+            )
+            store.set_fill(self.fill)
+            yield rid, store
+
+    def iter_batches(
+        self, batch_size: int, epochs: int | None = None
+    ) -> Iterator[tuple[Batch, list[str], np.ndarray]]:
+        """(batch, recording id per window, start frame within its recording); `epochs` None: forever.
+
+        The last batch of a finite run may be smaller; in an endless run batches are full and the
+        buffer carries windows over the epoch boundary."""
+        epoch = 0
+        source = self._recordings(epoch)
+        buffered: dict[int, ResampledStore] = {}
+        ids: dict[int, str] = {}
+        pool_slot = np.zeros(0, np.int64)
+        pool_start = np.zeros(0, np.int64)
+        next_slot = 0
+        exhausted = False
+        while True:
+            while len(buffered) < self.buffer_recordings and not exhausted:
+                item = next(source, None)
+                if item is None:
+                    epoch += 1
+                    if epochs is not None and epoch >= epochs:
+                        exhausted = True
+                        break
+                    if not buffered and next_slot == 0:
+                        raise ValueError(f"{self.data_dir}: rank {self.env.rank} has no training windows")
+                    source = self._recordings(epoch)
+                    continue
+                rid, store = item
+                buffered[next_slot], ids[next_slot] = store, rid
+                starts = np.arange(store.rec_len[0] - 1, dtype=np.int64)  # >= 1 future frame
+                pool_slot = np.concatenate([pool_slot, np.full(len(starts), next_slot)])
+                pool_start = np.concatenate([pool_start, starts])
+                next_slot += 1
+            self.max_buffered = max(self.max_buffered, len(buffered))
+            if len(pool_slot) == 0:
+                return
+            take = self._rng.choice(len(pool_slot), min(batch_size, len(pool_slot)), replace=False)
+            slots, starts = pool_slot[take], pool_start[take]
+            keep = np.ones(len(pool_slot), bool)
+            keep[take] = False
+            pool_slot, pool_start = pool_slot[keep], pool_start[keep]
+            yield self._gather(buffered, ids, slots, starts)
+            for s in set(slots.tolist()) - set(pool_slot.tolist()):
+                del buffered[s], ids[s]
+
+    def _gather(
+        self, buffered: dict[int, ResampledStore], ids: dict[int, str], slots: np.ndarray, starts: np.ndarray
+    ) -> tuple[Batch, list[str], np.ndarray]:
+        order = np.argsort(slots, kind="stable")
+        parts = []
+        for s in np.unique(slots):
+            sel = order[slots[order] == s]
+            parts.append(gather(buffered[int(s)], starts[sel], self.cfg.horizon, self.cfg.state_history))
+        fields = {k: np.concatenate([getattr(p, k) for p in parts]) for k in Batch.__dataclass_fields__}
+        inverse = np.empty(len(order), np.int64)
+        inverse[order] = np.arange(len(order))
+        fields = {k: v[inverse] for k, v in fields.items()}  # back to the drawn order
+        rids = [ids[int(s)] for s in slots]
+        fields["recording"] = np.asarray([self._index[r] for r in rids], np.int64)
+        return Batch(**fields), rids, starts
+
+    def next_batch(self) -> tuple[Batch, list[str], np.ndarray]:
+        if self._batches is None:
+            self._batches = self.iter_batches(self.cfg.batch_size)
+        return next(self._batches)
+
+    # --- what train() needs ------------------------------------------------------------------
+
+    def describe(self) -> str:
+        s = self.stats
+        return (
+            f"{len(s.split.train)} train / {len(s.split.heldout)} held-out recordings, {s.train_windows} train "
+            f"windows (streamed: rank {self.env.rank} owns {len(self.rank_ids)} recordings, buffer "
+            f"{self.buffer_recordings}), {len(self.prompts)} prompts"
+        )
+
+    def snapshot(self) -> dict:
+        s = self.stats
+        return {
+            "row_counts": dict(s.row_counts),
+            "resampled_frames": int(s.resampled_frames),
+            "split": "warehouse splits",
+            "split_hash": s.split.hash,
+            "heldout_groups": s.split.heldout_groups,
+            "train_recordings": [s.kept_ids[i] for i in s.split.train],
+            "heldout_recordings": [s.kept_ids[i] for i in s.split.heldout],
+            "prompts": len(self.prompts),
+            "loader": "stream",
+        }
