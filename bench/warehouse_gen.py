@@ -120,6 +120,75 @@ def build_sample_warehouse(
     return truths
 
 
+def build_large_warehouse(
+    data_dir: str | Path,
+    *,
+    frames: int,
+    duration_s: float = 12.0,
+    fps: float = 30.0,
+    base_recordings: int = 24,
+    seed: int = 0,
+    sources: tuple[str, ...] = DEFAULT_SOURCES,
+    heldout_every: int = 5,
+    recordings_per_file: int = 128,
+) -> int:
+    """A warehouse of about `frames` hand frames, written in bounded memory (no videos).
+
+    `base_recordings` generated recordings are repeated under new ids (`<source>/big_<i:07d>`)
+    until `frames` is reached; each source's hand_frames are written as files of
+    `recordings_per_file` recordings with the ingest's row-group size. Returns the frame count."""
+    data_dir = Path(data_dir)
+    base = [
+        generate_recording(sources[0], f"base_{i:03d}", seed=seed * 1000 + i, duration_s=duration_s, fps=fps)
+        for i in range(base_recordings)
+    ]
+    base_frames = [warehouse.hand_frames_to_arrow(b.recording_id, b.frames) for b in base]
+    per_rec = len(base[0].frames)
+    total = max(1, -(-frames // per_rec))
+    written = 0
+    for k, src in enumerate(sources):
+        ids = list(range(k, total, len(sources)))
+        rec_rows, prim_rows, split_rows = [], [], []
+        with warehouse.partition_writer(
+            data_dir, "hand_frames", src, row_group_size=warehouse.HAND_FRAMES_ROW_GROUP
+        ) as w:
+            chunk: list[pa.Table] = []
+            for n, i in enumerate(ids):
+                b = i % base_recordings
+                native = f"big_{i:07d}"
+                rid = f"{src}/{native}"
+                t = base_frames[b]
+                chunk.append(
+                    t.set_column(0, "recording_id", pa.repeat(pa.scalar(rid, pa.string()), t.num_rows))
+                )
+                rec = base[b].recording.model_copy(
+                    update={"recording_id": rid, "source": src, "native_id": native}
+                )
+                rec_rows.append(rec.model_dump())
+                prim_rows += [
+                    p.model_dump() | {"recording_id": rid, "primitive_id": f"{rid}#{j}"}
+                    for j, p in enumerate(base[b].primitives)
+                ]
+                split_rows.append(
+                    {
+                        "recording_id": rid,
+                        "split": "heldout" if i % heldout_every == heldout_every - 1 else "train",
+                    }
+                )
+                written += t.num_rows
+                if len(chunk) == recordings_per_file or n == len(ids) - 1:
+                    w.write(pa.concat_tables(chunk))
+                    chunk = []
+        warehouse.write_partition(
+            data_dir, "recordings", src, pa.Table.from_pylist(rec_rows, schema=RECORDINGS)
+        )
+        warehouse.write_partition(
+            data_dir, "primitives", src, pa.Table.from_pylist(prim_rows, schema=PRIMITIVES)
+        )
+        warehouse.write_partition(data_dir, "splits", src, pa.Table.from_pylist(split_rows, schema=SPLITS))
+    return written
+
+
 def build_api_warehouse(data_dir: str | Path) -> dict[str, RecordingData]:
     """The API tests' warehouse (API_RECORDINGS, license manifest, catalog); the truth by recording id."""
     truth: dict[str, RecordingData] = {}

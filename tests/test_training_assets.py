@@ -48,7 +48,8 @@ UPSTREAM = [
 ]
 
 
-def _run_config(steps: int = 25) -> dict:
+def _run_config(steps: int = 60) -> dict:
+    # 60 steps: at 25 the loss check's first/last tenth (2 batches each) is a coin flip on this data
     train = {"steps": steps, "batch_size": 16, "text_encoder": "hash", "overrides_json": json.dumps(TINY)}
     return {"ops": {"policy_model": {"config": train}}}
 
