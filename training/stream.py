@@ -130,16 +130,19 @@ def iter_recording_rows(
             continue
         current: str | None = None
         pieces: list[pa.Table] = []
-        pf = pq.ParquetFile(unit.path)
+        pf = pq.ParquetFile(unit.path, read_dictionary=["recording_id"])  # ids as small ints
         for rb in pf.iter_batches(
             batch_size=_READ_BATCH_ROWS, row_groups=list(unit.row_groups), columns=_COLUMNS
         ):
-            ids = rb.column(0).to_numpy(zero_copy_only=False)
-            cuts = np.flatnonzero(ids[1:] != ids[:-1]) + 1
-            bounds = [0, *cuts.tolist(), len(ids)]
-            table = pa.Table.from_batches([rb])
+            col = rb.column(0)
+            if not isinstance(col, pa.DictionaryArray):
+                col = pc.dictionary_encode(col)
+            codes = col.indices.to_numpy(zero_copy_only=False)
+            cuts = np.flatnonzero(codes[1:] != codes[:-1]) + 1
+            bounds = [0, *cuts.tolist(), len(codes)]
+            table = pa.Table.from_batches([rb]).drop_columns(["recording_id"])
             for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-                rid = str(ids[a])
+                rid = str(col.dictionary[int(codes[a])])
                 if rid != current:
                     if current is not None and pieces:
                         yield current, _sorted_rows(pieces)
@@ -255,8 +258,8 @@ class StreamLoader:
 
     # --- recordings -> shuffle buffer -> batches -----------------------------------------------
 
-    def _recordings(self, epoch: int) -> Iterator[tuple[str, ResampledStore]]:
-        """This rank's training recordings, one resampled single-recording store at a time."""
+    def _recordings(self, epoch: int) -> Iterator[tuple[dict, tuple]]:
+        """This rank's training recordings, resampled, one at a time (units in a seeded order)."""
         order = np.random.default_rng([self.cfg.seed, epoch, 11]).permutation(len(self.units))
         units = [self.units[i] for i in order]
         cfg = self.cfg
@@ -272,88 +275,102 @@ class StreamLoader:
                 video_cache=self.video_cache,
                 data_dir=self.data_dir,
             )
-            if res is None:
-                continue
-            times, joints, vis, imgs, prompts = res
-            n = len(times)
-            store = ResampledStore(
-                recording_ids=[rid],
-                sources=[rec["source"]],
-                subjects=[rec.get("subject")],
-                environments=[rec.get("environment")],
-                rec_start=np.zeros(1, np.int64),
-                rec_len=np.array([n], np.int64),
-                frame_rec=np.zeros(n, np.int64),
-                t_s=times,
-                joints=joints.astype(np.float32),
-                visible=vis,
-                images=imgs,
-                prompt_id=np.asarray([self._lookup[p] for p in prompts], np.int32),
-                prompts=self.prompts,
-            )
-            store.set_fill(self.fill)
-            yield rid, store
+            if res is not None:
+                yield rec, res
+
+    def _block(self, items: list[tuple[dict, tuple]]) -> ResampledStore:
+        """A few resampled recordings concatenated into one store (fewer gathers per batch)."""
+        lens = np.asarray([len(res[0]) for _, res in items], np.int64)
+        store = ResampledStore(
+            recording_ids=[rec["recording_id"] for rec, _ in items],
+            sources=[rec["source"] for rec, _ in items],
+            subjects=[rec.get("subject") for rec, _ in items],
+            environments=[rec.get("environment") for rec, _ in items],
+            rec_start=np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64),
+            rec_len=lens,
+            frame_rec=np.repeat(np.arange(len(items), dtype=np.int64), lens),
+            t_s=np.concatenate([res[0] for _, res in items]),
+            joints=np.concatenate([res[1] for _, res in items]).astype(np.float32),
+            visible=np.concatenate([res[2] for _, res in items]),
+            images=np.concatenate([res[3] for _, res in items]),
+            prompt_id=np.asarray([self._lookup[p] for _, res in items for p in res[4]], np.int32),
+            prompts=self.prompts,
+        )
+        store.set_fill(self.fill)
+        return store
 
     def iter_batches(
         self, batch_size: int, epochs: int | None = None
     ) -> Iterator[tuple[Batch, list[str], np.ndarray]]:
         """(batch, recording id per window, start frame within its recording); `epochs` None: forever.
 
-        The last batch of a finite run may be smaller; in an endless run batches are full and the
-        buffer carries windows over the epoch boundary."""
+        Recordings enter the buffer in blocks of about K/8 (concatenated, so a batch gathers from
+        a few blocks, not from every recording); a block leaves when all its windows were drawn, and
+        a new one is read while the buffer holds at most K minus a block. The last batch of a finite
+        run may be smaller; in an endless run the buffer carries windows over epoch boundaries."""
+        block_size = max(1, self.buffer_recordings // 8)
         epoch = 0
         source = self._recordings(epoch)
-        buffered: dict[int, ResampledStore] = {}
-        ids: dict[int, str] = {}
-        pool_slot = np.zeros(0, np.int64)
-        pool_start = np.zeros(0, np.int64)
+        blocks: dict[int, ResampledStore] = {}
+        held = 0  # recordings in the live blocks
+        pool_slot = np.zeros(0, np.int64)  # block of each window in the pool
+        pool_start = np.zeros(0, np.int64)  # its start frame within the block
         next_slot = 0
         exhausted = False
         while True:
-            while len(buffered) < self.buffer_recordings and not exhausted:
-                item = next(source, None)
-                if item is None:
+            while not exhausted and (held == 0 or held + block_size <= self.buffer_recordings):
+                items: list[tuple[dict, tuple]] = []
+                while len(items) < min(block_size, self.buffer_recordings - held):
+                    item = next(source, None)
+                    if item is not None:
+                        items.append(item)
+                        continue
                     epoch += 1
                     if epochs is not None and epoch >= epochs:
                         exhausted = True
                         break
-                    if not buffered and next_slot == 0:
+                    if not items and not blocks and next_slot == 0:
                         raise ValueError(f"{self.data_dir}: rank {self.env.rank} has no training windows")
                     source = self._recordings(epoch)
-                    continue
-                rid, store = item
-                buffered[next_slot], ids[next_slot] = store, rid
-                starts = np.arange(store.rec_len[0] - 1, dtype=np.int64)  # >= 1 future frame
+                if not items:
+                    break
+                store = self._block(items)
+                blocks[next_slot] = store
+                held += len(items)
+                end = store.rec_start + store.rec_len - 1  # windows need >= 1 future frame
+                starts = np.concatenate([np.arange(a, e) for a, e in zip(store.rec_start, end, strict=True)])
                 pool_slot = np.concatenate([pool_slot, np.full(len(starts), next_slot)])
                 pool_start = np.concatenate([pool_start, starts])
                 next_slot += 1
-            self.max_buffered = max(self.max_buffered, len(buffered))
+            self.max_buffered = max(self.max_buffered, held)
             if len(pool_slot) == 0:
                 return
             take = self._rng.choice(len(pool_slot), min(batch_size, len(pool_slot)), replace=False)
-            slots, starts = pool_slot[take], pool_start[take]
             keep = np.ones(len(pool_slot), bool)
             keep[take] = False
+            yield self._gather(blocks, pool_slot[take], pool_start[take])
             pool_slot, pool_start = pool_slot[keep], pool_start[keep]
-            yield self._gather(buffered, ids, slots, starts)
-            for s in set(slots.tolist()) - set(pool_slot.tolist()):
-                del buffered[s], ids[s]
+            for slot in set(blocks) - set(np.unique(pool_slot).tolist()):
+                held -= len(blocks.pop(slot).recording_ids)
 
     def _gather(
-        self, buffered: dict[int, ResampledStore], ids: dict[int, str], slots: np.ndarray, starts: np.ndarray
+        self, blocks: dict[int, ResampledStore], slots: np.ndarray, starts: np.ndarray
     ) -> tuple[Batch, list[str], np.ndarray]:
-        order = np.argsort(slots, kind="stable")
-        parts = []
-        for s in np.unique(slots):
-            sel = order[slots[order] == s]
-            parts.append(gather(buffered[int(s)], starts[sel], self.cfg.horizon, self.cfg.state_history))
-        fields = {k: np.concatenate([getattr(p, k) for p in parts]) for k in Batch.__dataclass_fields__}
-        inverse = np.empty(len(order), np.int64)
-        inverse[order] = np.arange(len(order))
-        fields = {k: v[inverse] for k, v in fields.items()}  # back to the drawn order
-        rids = [ids[int(s)] for s in slots]
-        fields["recording"] = np.asarray([self._index[r] for r in rids], np.int64)
-        return Batch(**fields), rids, starts
+        """The windows grouped by block (their order within a batch carries no meaning)."""
+        parts, rids, local = [], [], []
+        for slot in np.unique(slots):
+            store = blocks[int(slot)]
+            st = starts[slots == slot]
+            part = gather(store, st, self.cfg.horizon, self.cfg.state_history)
+            ids = [store.recording_ids[r] for r in part.recording]
+            part.recording = np.asarray([self._index[r] for r in ids], np.int64)
+            parts.append(part)
+            rids += ids
+            local.append(st - store.rec_start[store.frame_rec[st]])
+        if len(parts) == 1:
+            return parts[0], rids, local[0]
+        fields = {k: np.concatenate([getattr(q, k) for q in parts]) for k in Batch.__dataclass_fields__}
+        return Batch(**fields), rids, np.concatenate(local)
 
     def next_batch(self) -> tuple[Batch, list[str], np.ndarray]:
         if self._batches is None:
