@@ -167,7 +167,7 @@ def test_train_with_the_stream_loader_writes_an_artifact(wh: Path, tmp_path: Pat
     assert snap["loader"] == "stream" and len(snap["train_recordings"]) == 4
 
 
-# --- torchrun, 2 processes -----------------------------------------------------------------------
+# --- openego train-dist -> torchrun, 2 processes -----------------------------------------------------------------------
 
 
 def _free_port() -> int:
@@ -176,12 +176,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _torchrun(nproc: int, cfg_file: Path, debug_dir: Path, timeout_s: float = 240) -> str:
-    port = _free_port()
+def _train_dist(nproc: int, cfg_file: Path, debug_dir: Path, timeout_s: float = 240) -> str:
+    """`openego train-dist` (which starts torchrun), rendezvous on a free loopback port."""
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc_per_node", str(nproc),
-        "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--max-restarts", "0",
-        "-m", "training.train_cli", "--config", str(cfg_file),
+        sys.executable, "-m", "orchestration.cli.main", "train-dist", "--nproc", str(nproc),
+        "--port", str(_free_port()), "--config", str(cfg_file),
     ]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1", **{DEBUG_WINDOWS_ENV: str(debug_dir)})
     env.setdefault("GLOO_SOCKET_IFNAME", "lo")
@@ -213,7 +212,7 @@ def test_torchrun_two_processes_match_one_process_with_the_combined_batch(
         shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
     cfg_file = tmp_path / "two.json"
     cfg_file.write_text(json.dumps(dict(fields, data_dir=str(two_dir), batch_size=4)))
-    out = _torchrun(2, cfg_file, tmp_path / "debug")
+    out = _train_dist(2, cfg_file, tmp_path / "debug")
     assert "model_id" in out
 
     monkeypatch.setenv(DEBUG_WINDOWS_ENV, str(tmp_path / "debug1"))

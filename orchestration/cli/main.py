@@ -494,9 +494,11 @@ def _print_metrics(data_dir: Path) -> None:
 
 def _register_subcommands() -> None:
     from orchestration.cli.api_commands import register as register_api
+    from orchestration.cli.distributed_commands import register as register_distributed
     from orchestration.cli.training_commands import register as register_training
 
     register_training(app)
+    register_distributed(app)
     register_api(app)
 
 
