@@ -67,16 +67,17 @@ def child(kind: str, data_dir: str, batches: int, batch_size: int, image_size: i
     loader = StreamLoader(cfg, DistEnv()) if kind == "stream" else MemoryLoader(*prepare_data(cfg), cfg)
     setup_s = time.perf_counter() - t0
     checksum = 0.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(batches):
         b, _, _ = loader.next_batch()
         checksum += float(np.abs(b.target).sum())  # touch the batch
-    loop_s = time.perf_counter() - t0
+    loop_s, loop_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     out = {
         "kind": kind,
         "peak_rss_mb": _peak_rss_mb(),
         "setup_s": setup_s,
         "windows_per_s": batches * batch_size / loop_s,
+        "windows_per_cpu_s": batches * batch_size / loop_cpu_s,  # less sensitive to a shared machine
         "batches": batches,
         "batch_size": batch_size,
         "checksum": checksum,
@@ -163,20 +164,23 @@ def main() -> None:
         "memory_bytes_per_frame": per_frame * 2**20,
     }
     rows = [
-        ("interpreter + imports", "-", f"{b:,.0f}", "-", "-"),
+        ("interpreter + imports", "-", f"{b:,.0f}", "-", "-", "-"),
         ("load_store (memory)", f"{small_n:,}", f"{runs['memory_small']['peak_rss_mb']:,.0f}",
-         f"{runs['memory_small']['setup_s']:.1f}", f"{runs['memory_small']['windows_per_s']:,.0f}"),
-        ("load_store (memory), extrapolated", f"{large_n:,}", f"{extrapolated:,.0f}", "-", "-"),
+         f"{runs['memory_small']['setup_s']:.1f}", f"{runs['memory_small']['windows_per_s']:,.0f}",
+         f"{runs['memory_small']['windows_per_cpu_s']:,.0f}"),
+        ("load_store (memory), extrapolated", f"{large_n:,}", f"{extrapolated:,.0f}", "-", "-", "-"),
         ("stream", f"{small_n:,}", f"{runs['stream_small']['peak_rss_mb']:,.0f}",
-         f"{runs['stream_small']['setup_s']:.1f}", f"{runs['stream_small']['windows_per_s']:,.0f}"),
+         f"{runs['stream_small']['setup_s']:.1f}", f"{runs['stream_small']['windows_per_s']:,.0f}",
+         f"{runs['stream_small']['windows_per_cpu_s']:,.0f}"),
         ("stream", f"{large_n:,}", f"{runs['stream_large']['peak_rss_mb']:,.0f}",
-         f"{runs['stream_large']['setup_s']:.1f}", f"{runs['stream_large']['windows_per_s']:,.0f}"),
+         f"{runs['stream_large']['setup_s']:.1f}", f"{runs['stream_large']['windows_per_s']:,.0f}",
+         f"{runs['stream_large']['windows_per_cpu_s']:,.0f}"),
     ]  # fmt: skip
     print(
         f"\nbatch {a.batch_size}, {a.batches} batches, image {a.image_size}, stream buffer {a.buffer} recordings\n"
     )
-    print("| loader | source frames | peak RSS MB | setup s | windows/s |")
-    print("|---|---|---|---|---|")
+    print("| loader | source frames | peak RSS MB | setup s | windows/s | windows per CPU s |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")
     out = Path(a.out)
