@@ -9,9 +9,13 @@ holds at most `buffer_recordings` resampled recordings (plus one Parquet record 
 2. Batches: the rank's training recordings are read unit by unit (runs of row groups that no
    recording crosses, found from the row-group statistics of recording_id, in a seeded order per
    epoch), a recording at a time; each is resampled with the same `data.resample_recording` the
-   in-memory store uses and joins a shuffle buffer of K recordings; a batch draws windows uniformly
-   without replacement from the buffer's remaining windows; a recording leaves the buffer when all
-   its windows were drawn. Every window of every training recording is drawn once per epoch.
+   in-memory store uses and joins a shuffle buffer of K recordings (in blocks of K/8); a batch draws
+   windows uniformly without replacement from the buffer's remaining windows; a block leaves the
+   buffer when all its windows were drawn. Every window of every training recording is drawn once
+   per epoch. The recordings and primitives tables (metadata, not frames) are held whole.
+
+Every rank runs the statistics pass over all recordings (so all agree on the fill, the scale and
+the vocabulary without communicating); it costs one read of the joints, no video.
 
 Files: every `*.parquet` under warehouse/hand_frames/ below a `source=<id>` folder (any depth, so
 `source=<id>/part-*.parquet` and `source=<id>/shard=<k>/part-*.parquet` both work). The writers
