@@ -86,7 +86,11 @@ def test_stream_yields_the_in_memory_windows_in_a_bounded_buffer(wh: Path) -> No
     _assert_same_windows(mem, got)
     heldout = set(loader.snapshot()["heldout_recordings"])
     assert len(heldout) == 2 and not heldout & {rid for rid, _ in got}  # the split is respected
-    assert loader.max_buffered == 2  # never more recordings in memory than the buffer
+    assert loader.max_buffered == 3  # the buffer (2) plus a block (1) when stragglers cannot fill a batch
+    # The frame cap binds before the recording cap (75 frames per recording, blocks of 1):
+    capped = StreamLoader(cfg, buffer_recordings=8, buffer_frames=80)
+    _assert_same_windows(mem, _stream_windows(capped, 16))
+    assert capped.max_buffered <= 3 and capped.max_buffered_frames <= 80 + 2 * 75
     store, split, fill = prepare_data(cfg)
     np.testing.assert_allclose(loader.fill, fill, atol=1e-6)
     assert loader.prompts == store.prompts
@@ -129,7 +133,7 @@ def test_stream_reads_the_sharded_layout_and_row_groups_split_inside_recordings(
     mem = _memory_windows(TrainConfig(data_dir=str(wh), **TINY))
     loader = StreamLoader(TrainConfig(data_dir=str(d), **TINY), buffer_recordings=1)
     _assert_same_windows(mem, _stream_windows(loader, 5))
-    assert loader.max_buffered == 1
+    assert loader.max_buffered <= 2
 
 
 def test_stream_rejects_rows_of_a_recording_that_are_not_contiguous(wh: Path, tmp_path: Path) -> None:

@@ -76,6 +76,11 @@ class TrainConfig(BaseModel):
     stream_buffer_recordings: int = Field(
         default=64, ge=1, description="stream loader: resampled recordings held at once (the shuffle buffer)"
     )
+    stream_buffer_frames: int = Field(
+        default=30_000,
+        ge=1,
+        description="stream loader: no new recordings read while this many resampled frames are held",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainConfig:

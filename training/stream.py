@@ -9,7 +9,8 @@ holds at most `buffer_recordings` resampled recordings (plus one Parquet record 
 2. Batches: the rank's training recordings are read unit by unit (runs of row groups that no
    recording crosses, found from the row-group statistics of recording_id, in a seeded order per
    epoch), a recording at a time; each is resampled with the same `data.resample_recording` the
-   in-memory store uses and joins a shuffle buffer of K recordings (in blocks of K/8); a batch draws
+   in-memory store uses and joins a shuffle buffer of about K recordings and F frames
+   (`stream_buffer_recordings`, `stream_buffer_frames`; in blocks of K/8); a batch draws
    windows uniformly without replacement from the buffer's remaining windows; a block leaves the
    buffer when all its windows were drawn. Every window of every training recording is drawn once
    per epoch. The recordings and primitives tables (metadata, not frames) are held whole.
@@ -187,10 +188,18 @@ class StreamStats:
 class StreamLoader:
     """Batches of training windows for one rank, streamed from the warehouse (see the module doc)."""
 
-    def __init__(self, cfg: TrainConfig, env: DistEnv | None = None, *, buffer_recordings: int | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        env: DistEnv | None = None,
+        *,
+        buffer_recordings: int | None = None,
+        buffer_frames: int | None = None,
+    ):
         self.cfg = cfg
         self.env = env or DistEnv()
         self.buffer_recordings = buffer_recordings or cfg.stream_buffer_recordings
+        self.buffer_frames = buffer_frames or cfg.stream_buffer_frames
         self.data_dir = cfg.data_dir
         recs = warehouse.read_table(cfg.data_dir, "recordings", cfg.sources).to_pylist()
         self.recordings = {r["recording_id"]: r for r in recs}
@@ -213,6 +222,7 @@ class StreamLoader:
         self._rng = np.random.default_rng([cfg.seed, self.env.rank, 7])
         self._batches: Iterator[tuple[Batch, list[str], np.ndarray]] | None = None
         self.max_buffered = 0  # most recordings held at once (tests and the bench check the bound)
+        self.max_buffered_frames = 0  # most resampled frames held at once
 
     # --- statistics pass ---------------------------------------------------------------------
 
@@ -309,22 +319,29 @@ class StreamLoader:
         """(batch, recording id per window, start frame within its recording); `epochs` None: forever.
 
         Recordings enter the buffer in blocks of about K/8 (concatenated, so a batch gathers from
-        a few blocks, not from every recording); a block leaves when all its windows were drawn, and
-        a new one is read while the buffer holds at most K minus a block. The last batch of a finite
-        run may be smaller; in an endless run the buffer carries windows over epoch boundaries."""
+        a few blocks, not from every recording); a block leaves when all its windows were drawn. A
+        new block is read while the buffer holds at most K minus a block recordings and fewer than
+        F resampled frames (`buffer_frames`: with long recordings the frame cap binds first), or
+        when the remaining windows cannot fill a batch (the next batch then drains them): it holds
+        about K recordings or F frames, plus a block. The last batch of a finite run may be
+        smaller; in an endless run the buffer carries windows over epoch boundaries."""
         block_size = max(1, self.buffer_recordings // 8)
         epoch = 0
         source = self._recordings(epoch)
         blocks: dict[int, ResampledStore] = {}
         held = 0  # recordings in the live blocks
+        held_frames = 0
         pool_slot = np.zeros(0, np.int64)  # block of each window in the pool
         pool_start = np.zeros(0, np.int64)  # its start frame within the block
         next_slot = 0
         exhausted = False
         while True:
-            while not exhausted and (held == 0 or held + block_size <= self.buffer_recordings):
+            while not exhausted and (
+                len(pool_slot) < batch_size
+                or (held + block_size <= self.buffer_recordings and held_frames < self.buffer_frames)
+            ):
                 items: list[tuple[dict, tuple]] = []
-                while len(items) < min(block_size, self.buffer_recordings - held):
+                while len(items) < block_size:
                     item = next(source, None)
                     if item is not None:
                         items.append(item)
@@ -341,12 +358,14 @@ class StreamLoader:
                 store = self._block(items)
                 blocks[next_slot] = store
                 held += len(items)
+                held_frames += store.num_frames
                 end = store.rec_start + store.rec_len - 1  # windows need >= 1 future frame
                 starts = np.concatenate([np.arange(a, e) for a, e in zip(store.rec_start, end, strict=True)])
                 pool_slot = np.concatenate([pool_slot, np.full(len(starts), next_slot)])
                 pool_start = np.concatenate([pool_start, starts])
                 next_slot += 1
             self.max_buffered = max(self.max_buffered, held)
+            self.max_buffered_frames = max(self.max_buffered_frames, held_frames)
             if len(pool_slot) == 0:
                 return
             take = self._rng.choice(len(pool_slot), min(batch_size, len(pool_slot)), replace=False)
@@ -355,7 +374,9 @@ class StreamLoader:
             yield self._gather(blocks, pool_slot[take], pool_start[take])
             pool_slot, pool_start = pool_slot[keep], pool_start[keep]
             for slot in set(blocks) - set(np.unique(pool_slot).tolist()):
-                held -= len(blocks.pop(slot).recording_ids)
+                gone = blocks.pop(slot)
+                held -= len(gone.recording_ids)
+                held_frames -= gone.num_frames
 
     def _gather(
         self, blocks: dict[int, ResampledStore], slots: np.ndarray, starts: np.ndarray
