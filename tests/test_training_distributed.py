@@ -24,7 +24,7 @@ from openego_assets import warehouse
 from openego_assets.errors import ReaderError
 from training.config import TrainConfig
 from training.data import gather
-from training.distributed import DEBUG_WINDOWS_ENV, DistEnv, GlobalBatchSampler
+from training.distributed import DistEnv, GlobalBatchSampler
 from training.stream import StreamLoader, hand_frame_files
 from training.train import models_dir, prepare_data, train
 
@@ -180,13 +180,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _train_dist(nproc: int, cfg_file: Path, debug_dir: Path, timeout_s: float = 240) -> str:
+def _train_dist(nproc: int, cfg_file: Path, timeout_s: float = 240) -> str:
     """`openego train-dist` (which starts torchrun), rendezvous on a free loopback port."""
     cmd = [
         sys.executable, "-m", "orchestration.cli.main", "train-dist", "--nproc", str(nproc),
         "--port", str(_free_port()), "--config", str(cfg_file),
     ]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1", **{DEBUG_WINDOWS_ENV: str(debug_dir)})
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
     env.setdefault("GLOO_SOCKET_IFNAME", "lo")
     proc = subprocess.Popen(
         cmd,
@@ -207,20 +207,20 @@ def _train_dist(nproc: int, cfg_file: Path, debug_dir: Path, timeout_s: float = 
     return out
 
 
-def test_torchrun_two_processes_match_one_process_with_the_combined_batch(
-    wh: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_torchrun_two_processes_match_one_process_with_the_combined_batch(wh: Path, tmp_path: Path) -> None:
     fields = dict(TINY, steps=3, warmup_steps=1, seed=5, use_image=True)
     two_dir, one_dir = tmp_path / "two", tmp_path / "one"
     for d in (two_dir, one_dir):
         shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
     cfg_file = tmp_path / "two.json"
-    cfg_file.write_text(json.dumps(dict(fields, data_dir=str(two_dir), batch_size=4)))
-    out = _train_dist(2, cfg_file, tmp_path / "debug")
+    debug = dict(debug_windows_dir=str(tmp_path / "debug"))
+    cfg_file.write_text(json.dumps(dict(fields, data_dir=str(two_dir), batch_size=4, **debug)))
+    out = _train_dist(2, cfg_file)
     assert "model_id" in out
 
-    monkeypatch.setenv(DEBUG_WINDOWS_ENV, str(tmp_path / "debug1"))
-    one = train(TrainConfig(data_dir=str(one_dir), batch_size=8, **fields))
+    one = train(
+        TrainConfig(data_dir=str(one_dir), batch_size=8, debug_windows_dir=str(tmp_path / "debug1"), **fields)
+    )
 
     # Only rank 0 wrote: exactly one artifact (and LATEST pointing at it).
     entries = sorted(p.name for p in models_dir(two_dir).iterdir())

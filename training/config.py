@@ -76,6 +76,9 @@ class TrainConfig(BaseModel):
     stream_buffer_recordings: int = Field(
         default=64, ge=1, description="stream loader: resampled recordings held at once (the shuffle buffer)"
     )
+    debug_windows_dir: str | None = Field(
+        default=None, description="test aid: every rank writes the windows it trained on here, per step"
+    )
     stream_buffer_frames: int = Field(
         default=30_000,
         ge=1,

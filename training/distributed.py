@@ -20,9 +20,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-# A folder: every rank writes the windows it trained on per step (tests check that they are disjoint).
-DEBUG_WINDOWS_ENV = "OPENEGO_TRAIN_DEBUG_WINDOWS"
-
 
 @dataclass(frozen=True)
 class DistEnv:
@@ -162,10 +159,9 @@ def shard_ids(ids: list[str], env: DistEnv) -> list[str]:
 
 class WindowLog:
     """Per step, the (recording_id, start frame) windows this rank trained on, written as JSON to
-    $OPENEGO_TRAIN_DEBUG_WINDOWS/windows-rank<r>.json at the end (off when the variable is unset)."""
+    <folder>/windows-rank<r>.json at the end (TrainConfig.debug_windows_dir; off when None)."""
 
-    def __init__(self, env: DistEnv):
-        folder = os.environ.get(DEBUG_WINDOWS_ENV)
+    def __init__(self, env: DistEnv, folder: str | None):
         self.path = Path(folder) / f"windows-rank{env.rank}.json" if folder else None
         self.steps: list[list[list]] = []
 

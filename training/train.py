@@ -162,7 +162,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
         data = StreamLoader(cfg, env)
     else:
         data = MemoryLoader(*prepare_data(cfg), cfg, env)
-    window_log = distributed.WindowLog(env)
+    window_log = distributed.WindowLog(env, cfg.debug_windows_dir)
     text_table = torch.from_numpy(encode_prompts(cfg, data.prompts)).to(device)
     log(f"{data.describe()}, device {device}, rank {env.rank} of {env.world}")
 
