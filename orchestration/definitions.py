@@ -9,6 +9,7 @@ from __future__ import annotations
 from dagster import AssetSelection, Definitions, define_asset_job
 
 from orchestration.assets.ingestion import INGESTION_ASSETS
+from orchestration.distributed import ingest_celery_job
 from orchestration.resources import OpenEgoResource
 from orchestration.training_assets import (
     TRAINING_ASSETS,
@@ -29,7 +30,7 @@ resources = {"openego": OpenEgoResource()}
 defs = Definitions(
     assets=[*INGESTION_ASSETS, *TRAINING_ASSETS],
     asset_checks=[*TRAINING_CHECKS],
-    jobs=[ingest_job, *TRAINING_JOBS],
+    jobs=[ingest_job, ingest_celery_job, *TRAINING_JOBS],
     schedules=[*TRAINING_SCHEDULES],
     sensors=[*TRAINING_SENSORS],
     resources=resources,

@@ -31,6 +31,9 @@ YAML_KEYS: dict[str, str] = {
     "mano_model_dir": "mano_dir",
     "max_quarantine_fraction": "max_quarantine_fraction",
     "api": "api",
+    "celery_broker_url": "celery_broker_url",
+    "celery_backend_url": "celery_backend_url",
+    "s3_endpoint_url": "s3_endpoint_url",
 }
 
 
@@ -53,6 +56,15 @@ class Settings(BaseSettings):
         le=1.0,
         description="above this fraction of a source's recordings quarantined, its ingest fails",
     )
+    # Across machines (docs/scale_out.md): the Celery executor's broker and result backend, and the
+    # S3-compatible object store's endpoint (none: AWS's own).
+    celery_broker_url: str = Field(
+        default="redis://localhost:6379/0", description="Celery broker of the `ingest_sources_celery` job"
+    )
+    celery_backend_url: str = Field(
+        default="redis://localhost:6379/1", description="Celery result backend of the same job"
+    )
+    s3_endpoint_url: str | None = Field(default=None, description="S3 endpoint (MinIO, moto, ...)")
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)
 

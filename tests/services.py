@@ -1,0 +1,177 @@
+"""Real servers for the distributed tests, started on loopback on a free port and always stopped:
+Redis (Debian's redis-server) and PostgreSQL (Debian's postgresql, /usr/lib/postgresql/*/bin).
+
+A missing binary FAILS the test with what to install (`.ci/run` installs them); never a skip.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+START_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 15.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def need_binary(name: str, *, search: str | None = None, package: str) -> str:
+    """The path of `name` (on PATH, else the first match of the glob `search`), or a test failure."""
+    found = shutil.which(name) or next(iter(sorted(glob.glob(search or ""), reverse=True)), None)
+    if not found:
+        pytest.fail(
+            f"`{name}` is not installed: these tests need a real {package} server "
+            f"(apt-get install -y {package}; .ci/run installs it)",
+            pytrace=False,
+        )
+    return found
+
+
+def wait_until(ready: Callable[[], bool], what: str, proc: subprocess.Popen, log: Path) -> None:
+    """Poll `ready` until it holds; fail with the server's log if it exits or takes too long."""
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{what} exited with {proc.returncode}:\n{log.read_text(errors='replace')}")
+        try:
+            if ready():
+                return
+        except Exception:
+            pass
+        time.sleep(0.2)
+    raise TimeoutError(f"{what} not ready after {START_TIMEOUT_S}s:\n{log.read_text(errors='replace')}")
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    """Signal the process's whole session (it was started with start_new_session), then kill it."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, sig)
+        proc.wait(timeout=STOP_TIMEOUT_S)
+    except (subprocess.TimeoutExpired, ProcessLookupError):
+        pass
+    finally:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait(timeout=STOP_TIMEOUT_S)
+
+
+@contextmanager
+def redis_server(tmp_dir: Path) -> Iterator[str]:
+    """A throwaway Redis on 127.0.0.1 (no persistence); yields its URL prefix redis://127.0.0.1:<port>."""
+    import redis
+
+    binary = need_binary("redis-server", package="redis-server")
+    port = free_port()
+    log = tmp_dir / "redis.log"
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
+            + ["--dir", str(tmp_dir)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        client = redis.Redis(host="127.0.0.1", port=port, socket_timeout=2, socket_connect_timeout=2)
+        wait_until(lambda: bool(client.ping()), "redis-server", proc, log)
+        yield f"redis://127.0.0.1:{port}"
+    finally:
+        stop(proc)
+
+
+@dataclass(frozen=True)
+class Postgres:
+    host: str
+    port: int
+    user: str
+    db_name: str
+
+    def connect(self):
+        import psycopg2
+
+        return psycopg2.connect(
+            host=self.host, port=self.port, user=self.user, dbname=self.db_name, connect_timeout=5
+        )
+
+
+def _as_server_user(argv: list[str]) -> list[str]:
+    """PostgreSQL refuses to run as root: as root, run it as the `postgres` user (the Debian
+    package creates it), else as ourselves."""
+    if os.geteuid() != 0:
+        return argv
+    runuser = need_binary("runuser", package="util-linux")
+    return [runuser, "-u", "postgres", "--", *argv]
+
+
+@contextmanager
+def postgres_server(db_name: str = "openego_dagster") -> Iterator[Postgres]:
+    """initdb into a fresh folder, start `postgres` on 127.0.0.1:<free port> (socket in the same
+    folder, fsync off: throwaway data), create `db_name`; everything removed afterwards."""
+    initdb = need_binary("initdb", search="/usr/lib/postgresql/*/bin/initdb", package="postgresql")
+    postgres = str(Path(initdb).with_name("postgres"))
+    # Not pytest's tmp_path: its parents are root-only, and the server runs as `postgres`.
+    base = Path(tempfile.mkdtemp(prefix="openego-pg-"))
+    data, log = base / "data", base / "postgres.log"
+    proc = None
+    try:
+        if os.geteuid() == 0:
+            import pwd
+
+            pw = pwd.getpwnam("postgres")
+            os.chown(base, pw.pw_uid, pw.pw_gid)
+        user = "dagster"
+        subprocess.run(
+            _as_server_user([initdb, "-D", str(data), "-U", user, "-A", "trust", "-E", "UTF8", "--no-sync"]),
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
+        port = free_port()
+        with log.open("wb") as out:
+            proc = subprocess.Popen(
+                _as_server_user(
+                    [postgres, "-D", str(data), "-p", str(port), "-h", "127.0.0.1", "-k", str(base)]
+                    + ["-F", "-c", "max_connections=100"]
+                ),
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        admin = Postgres("127.0.0.1", port, user, "postgres")
+
+        def accepting() -> bool:
+            admin.connect().close()
+            return True
+
+        wait_until(accepting, "postgres", proc, log)
+        con = admin.connect()
+        con.autocommit = True
+        with con.cursor() as cur:
+            cur.execute(f'CREATE DATABASE "{db_name}"')
+        con.close()
+        yield Postgres("127.0.0.1", port, user, db_name)
+    finally:
+        if proc is not None:
+            stop(proc, signal.SIGINT)  # SIGINT: PostgreSQL's fast shutdown (SIGTERM waits for clients)
+        shutil.rmtree(base, ignore_errors=True)
