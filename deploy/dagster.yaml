@@ -1,4 +1,5 @@
-# Dagster instance for docker-compose: run, event-log and schedule storage in Postgres.
+# Dagster instance for docker-compose (and tests/test_instance_postgres.py, which runs it against a
+# real PostgreSQL): run, event-log and schedule storage in Postgres, from the DAGSTER_POSTGRES_* env.
 storage:
   postgres:
     postgres_db:
@@ -10,7 +11,10 @@ storage:
         env: DAGSTER_POSTGRES_HOST
       db_name:
         env: DAGSTER_POSTGRES_DB
-      port: 5432
+      port:
+        env: DAGSTER_POSTGRES_PORT
+      # dagster-postgres ships psycopg2; SQLAlchemy 2.1's plain `postgresql://` means psycopg 3.
+      scheme: postgresql+psycopg2
 run_coordinator:
   module: dagster.core.run_coordinator
   class: QueuedRunCoordinator

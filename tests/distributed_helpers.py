@@ -7,11 +7,13 @@ A missing binary FAILS the test with what to install (`.ci/run` installs them); 
 from __future__ import annotations
 
 import glob
+import json
 import os
 import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -175,3 +177,122 @@ def postgres_server(db_name: str = "openego_dagster") -> Iterator[Postgres]:
         if proc is not None:
             stop(proc, signal.SIGINT)  # SIGINT: PostgreSQL's fast shutdown (SIGTERM waits for clients)
         shutil.rmtree(base, ignore_errors=True)
+
+
+# The demo's partitions and warehouse, shared by the distributed tests.
+
+TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
+
+
+def source_of(key: str) -> str:
+    """A partition key's source: the key is a source id, or one of its shards ("<source>-<shard>")."""
+    from schemas.sources import SOURCE_IDS
+
+    return next(s for s in SOURCE_IDS if key == s or key.startswith(f"{s}-"))
+
+
+def demo_partitions(n_sources: int = 2) -> list[str]:
+    """Every partition key of the `n_sources` sources with the fewest keys, read from the ingest
+    job's own partitions definition (so it holds for one partition per source and for shards)."""
+    from orchestration.definitions import defs, ingest_job
+
+    keys = defs.resolve_job_def(ingest_job.name).partitions_def.get_partition_keys()
+    by_source: dict[str, list[str]] = {}
+    for k in keys:
+        by_source.setdefault(source_of(k), []).append(k)
+    chosen = sorted(by_source, key=lambda s: (len(by_source[s]), s))[:n_sources]
+    return [k for s in chosen for k in by_source[s]]
+
+
+def release_config(tmp_path: Path) -> Path:
+    """A small release sample (one short demo per benchmark) as every source's root; the config file."""
+    from openego_assets.samples.openego_release import write_samples
+    from orchestration.resources import save_platform_config
+    from schemas.records import PlatformConfig, SourceRoot
+    from schemas.sources import SOURCE_IDS
+
+    root = tmp_path / "release"
+    write_samples(root, seed=3, num_recordings=1, duration_s=2.0, video=False)
+    cfg = PlatformConfig(
+        data_dir=str(tmp_path / "unused"),
+        sources={s: [SourceRoot(reader="openego_release", root=str(root))] for s in SOURCE_IDS},
+    )
+    return save_platform_config(cfg, tmp_path / "openego.yaml")
+
+
+def resource_config(cfg_path: Path, data_dir: Path) -> dict:
+    """Run config pointing the `openego` resource at a config file and a warehouse."""
+    return {"resources": {"openego": {"config": {"config_path": str(cfg_path), "data_dir": str(data_dir)}}}}
+
+
+def table_rows(data_dir: Path, table: str) -> list[str]:
+    """A warehouse table's rows as sorted reprs (NaN equals NaN there), minus the wall-clock column."""
+    from openego_assets import warehouse
+
+    t = warehouse.read_table(data_dir, table)
+    rows = [{k: v for k, v in r.items() if k != "quarantined_at"} for r in t.to_pylist()]
+    return sorted(map(repr, rows))
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    partition: str
+    run_id: str
+    success: bool
+    launcher_pid: int
+
+
+def run_partitions(
+    mode: str,
+    job_name: str,
+    partitions: list[str],
+    config_file: Path,
+    data_dir: Path,
+    env: dict[str, str],
+    *,
+    at_once: int = 2,
+    timeout_s: float = 300.0,
+) -> list[RunOutcome]:
+    """One run per partition, each launched by its own `tests/run_partition.py` process, `at_once`
+    at a time; a launcher past `timeout_s` is killed and fails the test with its output."""
+    script = Path(__file__).with_name("run_partition.py")
+    repo = script.parent.parent
+    outcomes: list[RunOutcome] = []
+    for i in range(0, len(partitions), at_once):
+        batch = partitions[i : i + at_once]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, str(script), mode, job_name, key, str(config_file), str(data_dir)],
+                cwd=repo,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                start_new_session=True,
+            )
+            for key in batch
+        ]
+        try:
+            deadline = time.monotonic() + timeout_s
+            for key, p in zip(batch, procs, strict=True):
+                try:
+                    out, err = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pytest.fail(f"the run of {job_name} for {key} took over {timeout_s} s", pytrace=False)
+                if p.returncode != 0:
+                    pytest.fail(f"launching {job_name} for {key} failed ({p.returncode}):\n{err[-4000:]}")
+                last = json.loads(out.strip().splitlines()[-1])
+                outcomes.append(RunOutcome(key, last["run_id"], last["success"], p.pid))
+        finally:
+            for p in procs:
+                stop(p)
+    return outcomes
+
+
+def launcher_env(**extra: str) -> dict[str, str]:
+    """This environment with the checkout on PYTHONPATH and the venv's commands on PATH."""
+    repo, venv_bin = str(Path(__file__).resolve().parent.parent), str(Path(sys.executable).parent)
+    env = {**os.environ, **extra}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (repo, os.environ.get("PYTHONPATH")) if p)
+    env["PATH"] = os.pathsep.join(p for p in (venv_bin, os.environ.get("PATH")) if p)
+    return env
