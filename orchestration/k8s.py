@@ -8,8 +8,8 @@ from __future__ import annotations
 from dagster_k8s import k8s_job_executor
 from dagster_shared.record import copy
 
-from orchestration.definitions import defs as single_machine_defs
+from orchestration import definitions
 
 # `copy`, not Definitions.merge: the single-machine default executor (if any) is replaced, not
-# combined.
-defs = copy(single_machine_defs, executor=k8s_job_executor)
+# combined. (Only one Definitions object may live at module scope: the module, not its `defs`.)
+defs = copy(definitions.defs, executor=k8s_job_executor)
