@@ -18,4 +18,4 @@ RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu 
 ENV OPENEGO_MODEL_DIR=/opt/openego/.cache/models
 RUN python -m openego_assets.detection.model --model-dir "$OPENEGO_MODEL_DIR" && test -s "$OPENEGO_MODEL_DIR/hand_landmarker.task"
 ENV DAGSTER_HOME=/opt/dagster/home OPENEGO_DATA_DIR=/data
-COPY deploy/dagster.yaml deploy/workspace.yaml /opt/dagster/home/
+COPY deploy/dagster.yaml deploy/workspace.yaml deploy/celery.yaml /opt/dagster/home/
