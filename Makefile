@@ -8,7 +8,7 @@ DATA_DIR ?= data/demo
 # for `make` and the tests (the code's own default is ~/.cache/openego/models).
 export OPENEGO_MODEL_DIR ?= $(CURDIR)/.cache/models
 
-.PHONY: demo test mutation lint bench setup clean compose-check
+.PHONY: demo test mutation lint bench setup clean compose-check system-deps
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ $(HAND_MODEL): $(STAMP)
 	$(PY) -m openego_assets.detection.model --model-dir $(OPENEGO_MODEL_DIR)
 
 setup: $(STAMP) $(HAND_MODEL)
+
+# PostgreSQL, Redis, wrk, chromium + chromedriver: the servers and browser the tests start for real
+# (installs the missing ones with apt-get as root; else names them and fails). `.ci/run` runs it.
+system-deps:
+	.ci/system-packages
 
 demo: setup
 	$(VENV)/bin/openego demo --data-dir $(DATA_DIR)
