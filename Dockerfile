@@ -11,7 +11,7 @@ COPY api api
 COPY sql sql
 # CPU torch first, so the resolver does not pull a CUDA build.
 RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
-    && pip install --no-cache-dir -e .
+    && pip install --no-cache-dir -e '.[distributed]'
 # The hand landmarker model, built as `make setup` builds it (tests/test_dockerfile.py checks the two
 # agree): without it CaptainCook4D (and HOI4D without MANO) cannot be ingested. OPENEGO_MODEL_DIR is
 # the platform's `model_dir` setting (docs/configuration.md).

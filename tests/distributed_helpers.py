@@ -188,7 +188,10 @@ def source_of(key: str) -> str:
     """A partition key's source: the key is a source id, or one of its shards ("<source>-<shard>")."""
     from schemas.sources import SOURCE_IDS
 
-    return next(s for s in SOURCE_IDS if key == s or key.startswith(f"{s}-"))
+    found = next((s for s in SOURCE_IDS if key == s or key.startswith(f"{s}-")), None)
+    if found is None:
+        raise ValueError(f"partition key {key!r} names no source")
+    return found
 
 
 def demo_partitions(n_sources: int = 2) -> list[str]:

@@ -9,6 +9,8 @@ from openego_assets.detection.model import MODEL_FILENAME
 
 REPO = Path(__file__).resolve().parent.parent
 DOCKERFILE = (REPO / "Dockerfile").read_text()
+# The project installed editable, with or without extras (the image adds `distributed`: Kubernetes).
+INSTALL = r"pip install[^&]*-e '?\.(\[[\w,-]+\])?'?(\s|$)"
 MAKEFILE = (REPO / "Makefile").read_text()
 
 
@@ -38,7 +40,7 @@ def test_the_image_builds_the_hand_model_like_make_setup():
     assert any(MODEL_FILENAME in r for r in _run_lines())  # the build fails when no model was written
     # Built after the package is installed (the module is part of it).
     runs = _run_lines()
-    install = next(i for i, r in enumerate(runs) if "pip install" in r and "-e ." in r)
+    install = next(i for i, r in enumerate(runs) if re.search(INSTALL, r))
     build = next(i for i, r in enumerate(runs) if module in r)
     assert install < build
 
@@ -46,7 +48,7 @@ def test_the_image_builds_the_hand_model_like_make_setup():
 def test_the_image_installs_the_packages_make_setup_installs():
     (install,) = [c for c in _recipe("$(STAMP)") if "pip install" in c and "-e" in c]
     assert re.search(r"-e\s+'?\.(\[dev\])?'?", install)
-    assert any(re.search(r"pip install[^&]*-e \.", r) for r in _run_lines())
+    assert any(re.search(INSTALL, r) for r in _run_lines())
     copied = set(re.findall(r"^COPY\s+(\S+)\s+\1\s*$", DOCKERFILE, re.M))
     pyproject = (REPO / "pyproject.toml").read_text()
     packages = re.findall(r'"(\w+)\*"', re.search(r"include = \[(.*?)\]", pyproject).group(1))

@@ -209,3 +209,12 @@ def test_code_location_loads_with_the_k8s_executor():
 @pytest.mark.parametrize("path", ["dagster.yaml", "workspace.yaml", "kustomization.yaml", "openego.yaml"])
 def test_deploy_files_are_yaml(path):
     assert list(yaml.safe_load_all((K8S / path).read_text()))
+
+
+def test_the_image_has_the_kubernetes_packages():
+    """The user code deployment imports orchestration.k8s (dagster-k8s: the `distributed` extra)."""
+    import tomllib
+
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert any(d.startswith("dagster-k8s==") for d in extras["distributed"])
+    assert "-e '.[distributed]'" in (REPO / "Dockerfile").read_text()
