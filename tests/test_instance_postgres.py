@@ -5,6 +5,8 @@ and the demo's ingest job materialized through it by two processes at the same t
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -27,8 +29,8 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture()
 def postgres_home(tmp_path, monkeypatch):
     """DAGSTER_HOME holding deploy/dagster.yaml, its env pointing at a fresh PostgreSQL database
-    whose Dagster schema is created once (as `dagster instance migrate` does before a deployment
-    starts; two first users at once would race to create the tables)."""
+    whose Dagster tables are created once by `dagster instance migrate`, as docker-compose's
+    dagster-migrate service does (two first users at once would race to create them)."""
     with postgres_server() as pg:
         home = tmp_path / "dagster_home"
         home.mkdir()
@@ -43,8 +45,14 @@ def postgres_home(tmp_path, monkeypatch):
         }
         for k, v in env.items():
             monkeypatch.setenv(k, v)
-        with DagsterInstance.get() as instance:
-            instance.get_runs(limit=1)
+        migrate = subprocess.run(
+            [str(Path(sys.executable).parent / "dagster"), "instance", "migrate"],
+            env=launcher_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert migrate.returncode == 0, migrate.stdout + migrate.stderr
         yield pg
 
 
