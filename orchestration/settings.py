@@ -34,6 +34,9 @@ YAML_KEYS: dict[str, str] = {
     "annotator_url": "annotator_url",
     "annotator_model": "annotator_model",
     "annotator_timeout_s": "annotator_timeout_s",
+    "celery_broker_url": "celery_broker_url",
+    "celery_backend_url": "celery_backend_url",
+    "s3_endpoint_url": "s3_endpoint_url",
 }
 
 
@@ -65,6 +68,15 @@ class Settings(BaseSettings):
         default=None, description="bearer key for the endpoint (never logged)"
     )
     annotator_timeout_s: float = Field(default=60.0, gt=0, description="seconds per answer (whole answer)")
+    # Across machines (docs/scale_out.md): the Celery executor's broker and result backend, and the
+    # S3-compatible object store's endpoint (none: AWS's own).
+    celery_broker_url: str = Field(
+        default="redis://localhost:6379/0", description="Celery broker of the `ingest_sources_celery` job"
+    )
+    celery_backend_url: str = Field(
+        default="redis://localhost:6379/1", description="Celery result backend of the same job"
+    )
+    s3_endpoint_url: str | None = Field(default=None, description="S3 endpoint (MinIO, moto, ...)")
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)
 
