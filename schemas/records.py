@@ -128,6 +128,35 @@ class Primitive(_Record):
         return self
 
 
+# --- primitive verification (issue 12) ---------------------------------------------------------
+
+
+class PrimitiveScore(_Record):
+    """How well a primitive agrees with what the hands do, and its refined span: `primitive_scores`.
+
+    One row per primitive of every origin (openego_assets/annotation/scoring.py). The primitive's
+    own row keeps its original span and actor; the refinement lives here, beside the scores.
+    """
+
+    primitive_id: str
+    recording_id: str
+    origin: Origin
+    actor: Actor
+    # Named hand's share of the motion in the span (single hand), or the balance of the two
+    # hands (both_hands); null for `person` or when neither hand moves.
+    actor_agreement: float | None = None
+    onset_drift_s: float | None = None  # nearest motion onset of the actor minus t_start
+    end_drift_s: float | None = None  # nearest motion offset of the actor minus t_end
+    coverage: float = Field(ge=0.0, le=1.0)  # share of the span's frames with the actor's wrist visible
+    actor_ok: bool | None = None  # actor_agreement at or above its threshold
+    boundaries_ok: bool | None = None  # both drifts within their thresholds
+    refined: bool = False  # the refinement changed the span or the actor
+    t_start_refined: float
+    t_end_refined: float
+    actor_refined: Actor
+    scorer: str
+
+
 class LicenseInfo(_Record):
     """A source's license: the `license_manifest` table row (facts in openego_assets/licenses.py)."""
 

@@ -18,6 +18,7 @@ from schemas.records import (
     HandFrameRow,
     LicenseInfo,
     Primitive,
+    PrimitiveScore,
     QuarantineEntry,
     Recording,
     SplitRow,
@@ -69,6 +70,8 @@ ROW_MODELS: dict[str, type[BaseModel]] = {
     "splits": SplitRow,
     "quarantine": QuarantineEntry,
     "evaluation_metrics": EvaluationMetricRow,
+    # issue 12: primitive verification
+    "primitive_scores": PrimitiveScore,
 }
 TABLES: dict[str, pa.Schema] = {name: arrow_schema(m) for name, m in ROW_MODELS.items()}
 UNPARTITIONED: frozenset[str] = frozenset({"evaluation_metrics"})
@@ -80,3 +83,4 @@ LICENSE_MANIFEST = TABLES["license_manifest"]
 SPLITS = TABLES["splits"]
 QUARANTINE = TABLES["quarantine"]
 EVALUATION_METRICS = TABLES["evaluation_metrics"]
+PRIMITIVE_SCORES = TABLES["primitive_scores"]

@@ -364,6 +364,31 @@ def _visibility(
     return vis
 
 
+def motion_segments(hands: dict[str, dict[str, list]], merge_s: float = 1e-6) -> dict[str, list[tuple[float, float]]]:
+    """Per hand, the spans over which its scripted wrist or grip changes (keyframe to keyframe).
+
+    These are the motion-defined truth segments a derived segmentation is measured against; the
+    tremor added on top of the keyframes is not motion.
+    """
+    out: dict[str, list[tuple[float, float]]] = {}
+    for h, keys in hands.items():
+        order = np.argsort(keys["t"], kind="stable")
+        t = np.asarray(keys["t"], float)[order]
+        p = np.asarray(keys["p"], float)[order]
+        g = np.asarray(keys["g"], float)[order]
+        segs: list[tuple[float, float]] = []
+        for k in range(len(t) - 1):
+            moves = np.linalg.norm(p[k + 1] - p[k]) > 1e-3 or abs(g[k + 1] - g[k]) > 0.01
+            if not moves or t[k + 1] <= t[k]:
+                continue
+            if segs and t[k] - segs[-1][1] <= merge_s:
+                segs[-1] = (segs[-1][0], float(t[k + 1]))
+            else:
+                segs.append((float(t[k]), float(t[k + 1])))
+        out[h] = segs
+    return out
+
+
 def generate_recording(
     source: str,
     native_id: str,
@@ -383,7 +408,8 @@ def generate_recording(
     """Camera-frame ground truth of one recording, its primitives, and the world/camera poses.
 
     extras: `camera_to_world` (T,4,4), `left_joints_full`/`right_joints_full` (T,21,3, no NaN),
-    `objects` {name: (T,3) camera frame}, `grip` {hand: (T,)}, `K` (3,3).
+    `objects` {name: (T,3) camera frame}, `grip` {hand: (T,)}, `K` (3,3), `motion_segments`
+    {hand: [(t0, t1)]} (when each hand's script moves it: the truth a segmentation is scored on).
     """
     rng = np.random.default_rng(seed)  # one stream, drawn in a fixed order: same seed, same recording
     n = int(round(duration_s * fps))
@@ -446,6 +472,7 @@ def generate_recording(
         "objects": obj_tracks,
         "grip": grips,
         "K": K,
+        "motion_segments": motion_segments(script.hands),
     }
     return RecordingData(recording=rec, frames=frames, primitives=script.primitives, extras=extras)
 
