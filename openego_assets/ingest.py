@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from openego_assets import warehouse
+from openego_assets.annotation.pipeline import annotate_and_score
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
 from openego_assets.recording import RecordingData
@@ -41,7 +42,9 @@ from schemas.tables import TABLES
 log = logging.getLogger(__name__)
 FLUSH_ROWS = 250_000
 # The tables one read pass of a source writes; published together or not at all.
-SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
+SOURCE_TABLES = (
+    "recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest", "primitive_scores",
+)  # fmt: skip
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
 
@@ -243,14 +246,16 @@ def _records_table(rows: list[dict], table: str) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=TABLES[table])
 
 
-def _recording_tables(data: RecordingData) -> tuple[dict, list[dict], pa.Table]:
+def _recording_tables(data: RecordingData) -> tuple[dict, list[dict], pa.Table, list[dict]]:
     rec = data.recording.model_dump()
-    prims = [p.model_dump() for p in data.primitives + derived_primitives(data)]
+    base = data.primitives + derived_primitives(data)
+    extra, scores = annotate_and_score(data, base)
+    prims = [p.model_dump() for p in base + extra]
     frames = warehouse.hand_frames_to_arrow(data.recording_id, data.frames)
     # Text a reader passed through that is not UTF-8 (surrogate escapes) cannot be stored.
     _records_table([rec], "recordings")
     _records_table(prims, "primitives")
-    return rec, prims, frames
+    return rec, prims, frames, [s.model_dump() for s in scores]
 
 
 def ingest_source(
@@ -317,11 +322,12 @@ def _read_into(
     frames_w = writers["hand_frames"]
     rec_rows: list[dict] = []
     prim_rows: list[dict] = []
+    score_rows: list[dict] = []
     batch: list[pa.Table] = []
     batch_rows = 0
     for name, data in iter_source(source, roots, result.quarantined.append):
         try:
-            rec, prims, t = _recording_tables(data)
+            rec, prims, t, scores = _recording_tables(data)
         except (UnicodeEncodeError, pa.ArrowInvalid) as e:
             result.quarantined.append(
                 _quarantine(source, None, data.recording_id, f"cannot be stored: {type(e).__name__}: {e}")
@@ -329,6 +335,7 @@ def _read_into(
             continue
         rec_rows.append(rec)
         prim_rows += prims
+        score_rows += scores
         batch.append(t)
         batch_rows += t.num_rows
         result.recordings += 1
@@ -346,6 +353,7 @@ def _read_into(
     writers["recordings"].write(recs)
     prims_t = _records_table(prim_rows, "primitives")
     writers["primitives"].write(prims_t.sort_by([("recording_id", "ascending"), ("t_start", "ascending")]))
+    writers["primitive_scores"].write(_records_table(score_rows, "primitive_scores"))
     writers["quarantine"].write(_records_table([q.model_dump() for q in result.quarantined], "quarantine"))
     writers["splits"].write(compute_splits(recs, config))
     writers["license_manifest"].write(_records_table([LICENSES[source].model_dump()], "license_manifest"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,6 +15,9 @@ from openego_assets.transforms.series import strictly_increasing
 from schemas.joints import BONES, NUM_JOINTS, reference_bone_lengths
 from schemas.records import Primitive, Recording
 from schemas.sources import recording_id
+
+if TYPE_CHECKING:  # annotation.base imports this module
+    from openego_assets.annotation.base import ObjectTrack
 
 
 def make_recording(
@@ -161,6 +164,9 @@ class RecordingData:
     primitives: list[Primitive] = field(default_factory=list)
     # Source-specific ground truth or context a writer needs (e.g. camera_to_world (T,4,4)).
     extras: dict[str, Any] = field(default_factory=dict)
+    # Object poses in the camera frame where the source has them (HOT3D, HO-Cap); not stored in
+    # the warehouse, used to derive and score primitives (openego_assets/annotation/).
+    objects: list[ObjectTrack] = field(default_factory=list)
 
     @property
     def recording_id(self) -> str:

@@ -29,6 +29,7 @@ from typing import Any, ClassVar
 import numpy as np
 import yaml
 
+from openego_assets.annotation.base import ObjectTrack
 from openego_assets.errors import ReaderError
 from openego_assets.mano import FINGERTIP_VERTICES, LEFT_SHAPEDIRS
 from openego_assets.recording import HandFrames, RecordingData, make_recording
@@ -87,6 +88,25 @@ def _npy(path: Path, shape_tail: tuple[int, ...], expected: tuple[int, ...] | No
         return np.asarray(a, np.float64)
     except (OSError, ValueError) as e:
         raise ReaderError(path, f"cannot read array: {e}; truncated file?") from None
+
+
+def _object_tracks(
+    path: Path, object_ids: list[str], pv_from_world: np.ndarray, t_s: np.ndarray
+) -> list[ObjectTrack]:
+    """Each object of meta.yaml's `object_ids` in the PV camera frame per frame, from
+    `poses_o.npy` ((objects, frames, 7): qx, qy, qz, qw, tx, ty, tz in the world frame, as the
+    toolkit's sequence_loader.load_object_poses reads it); [] when the file is absent."""
+    if not path.is_file() or not object_ids:
+        return []
+    n = len(t_s)
+    poses = _npy(path, (n, 7), (len(object_ids), n, 7))
+    out = []
+    for k, oid in enumerate(object_ids):
+        world = poses[k, :, 4:7]
+        world = np.where(missing_rows(poses[k][:, None, :])[:, None], np.nan, world)
+        cam = apply_rigid(pv_from_world, world[:, None, :])[:, 0]
+        out.append(ObjectTrack(OBJECT_NAMES.get(oid, oid), np.asarray(t_s, np.float64), cam.astype(np.float32)))
+    return out
 
 
 def _mat34(values: Any, path: Path, key: str) -> np.ndarray:
@@ -436,4 +456,5 @@ class HOCapReader:
         }
         data = RecordingData(rec, frames, [], extras)
         data.validate(str(meta_path))
+        data.objects = _object_tracks(seq / "poses_o.npy", object_ids, pv_from_world, frames.t_s)
         return data

@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from openego_assets.annotation.base import ObjectTrack
 from openego_assets.errors import ReaderError
 from openego_assets.recording import HandFrames, RecordingData, make_recording
 from openego_assets.safe_io import current_limits, display_path, read_text
@@ -596,6 +597,66 @@ def read_clip(path: Path, stream_id: str | None) -> dict[str, Any]:
     }  # fmt: skip
 
 
+# --- object tracks (dynamic_objects.csv + the object library's instance.json) ----------------
+
+
+def _object_names(folder: Path) -> dict[str, str]:
+    """object_uid -> instance_name from `object_library/instance.json` next to the data (the
+    sequence's parent or grandparent folder); {} when there is none (names stay the uids)."""
+    for base in (folder.parent, folder.parent.parent):
+        path = base / "object_library" / "instance.json"
+        if path.is_file():
+            lib = _read_json(path)
+            if not isinstance(lib, dict):
+                raise ReaderError(path, "instance.json is not a mapping of object uids")
+            return {
+                str(k): str(v["instance_name"])
+                for k, v in lib.items()
+                if isinstance(v, dict) and "instance_name" in v and v.get("instance_type", "object") == "object"
+            }
+    return {}
+
+
+def read_object_tracks(
+    folder: Path, frame_ts: np.ndarray, t_cw: np.ndarray, max_time_offset_ns: int
+) -> list[ObjectTrack]:
+    """Each dynamic object's position in the camera frame at every frame (NaN where no pose is
+    within `max_time_offset_ns`), by the same camera-from-world poses `t_cw` the hands use."""
+    path = folder / "dynamic_objects.csv"
+    if not path.is_file():
+        return []
+    rows = _csv_rows(path)
+    if not rows:
+        return []
+    header = rows[0]
+    cols = ("object_uid", "timestamp[ns]", "t_wo_x[m]", "t_wo_y[m]", "t_wo_z[m]")
+    missing = [c for c in cols if c not in header]
+    if missing:
+        raise ReaderError(path, f"missing columns {missing}")
+    ix = [header.index(c) for c in cols]
+    by_uid: dict[str, list[tuple[int, float, float, float]]] = {}
+    for k, r in enumerate(rows[1:], start=2):
+        if not r:
+            continue
+        try:
+            by_uid.setdefault(r[ix[0]], []).append(
+                (int(r[ix[1]]), float(r[ix[2]]), float(r[ix[3]]), float(r[ix[4]]))
+            )
+        except (ValueError, IndexError):
+            raise ReaderError(path, f"line {k}: bad object pose row") from None
+    names = _object_names(folder)
+    t_s = (frame_ts - frame_ts[0]) / 1e9 if frame_ts.size else np.zeros(0)
+    tracks = []
+    for uid in sorted(by_uid):
+        a = np.array(sorted(by_uid[uid]), dtype=np.float64)
+        ts = a[:, 0].astype(np.int64)
+        i, dt = nearest(ts, frame_ts)
+        world = np.where((dt <= max_time_offset_ns)[:, None], a[i, 1:4], np.nan)
+        cam = apply_rigid(t_cw, world[:, None, :])[:, 0]
+        tracks.append(ObjectTrack(names.get(uid, uid), t_s.astype(np.float64), cam.astype(np.float32)))
+    return tracks
+
+
 @hardened
 class HOT3DReader:
     """Reads HOT3D sequences (full layout) into camera-frame MANO-21 joints.
@@ -843,7 +904,9 @@ class HOT3DReader:
             "calibration_file": str(calib_file),
         }
         subject = meta.get("participant_id")
-        return self._recording_data(
+        data = self._recording_data(
             native_id, None if subject is None else str(subject), frame_ts, joints, visible, cam_model, folder,
             extras, hand_path,
         )  # fmt: skip
+        data.objects = read_object_tracks(folder, frame_ts, invert_rigid(t_wc), self.max_time_offset_ns)
+        return data

@@ -1,0 +1,108 @@
+"""How well the primitive verification finds known errors, and how well derived primitives segment.
+
+Sample recordings (openego_assets.samples.motion, the writers' ground truth) get a copy of their
+primitives with known errors injected (openego_assets.samples.primitive_errors: wrong actor on
+20% of the hand primitives, whole span shifted by 0.5-1.5 s on 20%). The product's scoring
+(openego_assets.annotation.scoring) flags `actor_ok == False` and `boundaries_ok == False`; we
+report precision and recall per error kind (target >= 0.9 each). The derived annotator's
+segments are compared with the writers' motion-defined truth segments (`motion_segments`, when
+each hand's script moves it): temporal IoU per recording over both hands (target >= 0.7).
+
+    .venv/bin/python bench/primitives.py [--recordings 60] [--seed 0] [--json bench/results/primitives.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from openego_assets.annotation.base import ClipInput, ObjectTrack  # noqa: E402
+from openego_assets.annotation.derived import DerivedAnnotator  # noqa: E402
+from openego_assets.annotation.scoring import score_primitives  # noqa: E402
+from openego_assets.atomic import atomic_write_text  # noqa: E402
+from openego_assets.samples.motion import generate_recording  # noqa: E402
+from openego_assets.samples.primitive_errors import inject_errors  # noqa: E402
+
+SOURCES = ("hot3d", "hocap", "egodex")  # the sources that get derived primitives
+
+
+def _mask(spans: list[tuple[float, float]], t: np.ndarray) -> np.ndarray:
+    m = np.zeros(len(t), bool)
+    for a, b in spans:
+        m |= (t >= a) & (t <= b)
+    return m
+
+
+def _pr(tp: int, fp: int, fn: int) -> dict[str, float | int]:
+    return {
+        "precision": round(tp / (tp + fp), 4) if tp + fp else 1.0,
+        "recall": round(tp / (tp + fn), 4) if tp + fn else 1.0,
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+    }
+
+
+def run(num_recordings: int = 60, seed: int = 0) -> dict:
+    counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in ("wrong_actor", "shifted")}
+    ious: list[float] = []
+    n_prims = 0
+    for i in range(num_recordings):
+        source = SOURCES[i % len(SOURCES)]
+        truth = generate_recording(source, f"bench_{i:04d}", seed=seed * 100_000 + i)
+        f, t = truth.frames, truth.frames.t_s
+        objects = [ObjectTrack(nm, t, np.asarray(p, np.float32)) for nm, p in truth.extras["objects"].items()]
+        c2w = truth.extras["camera_to_world"]
+        inj = inject_errors(truth.primitives, truth.recording.duration_s, np.random.default_rng(seed * 7919 + i))
+        n_prims += len(inj.primitives)
+        for row in score_primitives(inj.primitives, f, objects, c2w):
+            for kind, flagged, wrong in (
+                ("wrong_actor", row.actor_ok is False, row.primitive_id in inj.wrong_actor),
+                ("shifted", row.boundaries_ok is False, row.primitive_id in inj.shifted),
+            ):
+                if flagged or wrong:
+                    counts[kind]["tp" if flagged and wrong else "fp" if flagged else "fn"] += 1
+        derived = DerivedAnnotator(c2w).annotate(ClipInput(truth.recording, f, 0.0, float(t[-1]), objects=objects))
+        inter = union = 0
+        for h in ("left", "right"):
+            want = _mask(truth.extras["motion_segments"][h], t)
+            got = _mask([(p.t_start, p.t_end) for p in derived if p.actor in (f"{h}_hand", "both_hands")], t)
+            inter += int((want & got).sum())
+            union += int((want | got).sum())
+        ious.append(inter / union if union else 1.0)
+    return {
+        "recordings": num_recordings,
+        "primitives": n_prims,
+        "seed": seed,
+        **{kind: _pr(**c) for kind, c in counts.items()},
+        "derived_temporal_iou": {
+            "mean": round(float(np.mean(ious)), 4),
+            "p10": round(float(np.percentile(ious, 10)), 4),
+            "min": round(float(np.min(ious)), 4),
+        },
+        "targets": {"precision": 0.9, "recall": 0.9, "temporal_iou": 0.7},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--recordings", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    out = run(args.recordings, args.seed)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.json:
+        atomic_write_text(args.json, text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

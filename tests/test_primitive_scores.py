@@ -1,0 +1,76 @@
+"""The verification finds injected primitive errors; derived primitives land on the truth motion;
+scores reach the warehouse through the ingest."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench.primitives import run
+from openego_assets.annotation.base import ClipInput, ObjectTrack
+from openego_assets.annotation.scoring import score_primitives
+from openego_assets.samples.motion import generate_recording
+from openego_assets.samples.primitive_errors import inject_errors
+
+# Floors below the bench's measured numbers (docs/primitives.md): a regression trips them.
+RECALL_FLOOR = {"wrong_actor": 0.85, "shifted": 0.55}
+PRECISION_FLOOR = {"wrong_actor": 0.5, "shifted": 0.35}
+IOU_FLOOR = 0.65
+
+
+def test_injected_errors_are_found_above_a_floor():
+    out = run(num_recordings=12, seed=1)
+    for kind in ("wrong_actor", "shifted"):
+        assert out[kind]["tp"] + out[kind]["fn"] > 0, out
+        assert out[kind]["recall"] >= RECALL_FLOOR[kind], out
+        assert out[kind]["precision"] >= PRECISION_FLOOR[kind], out
+    assert out["derived_temporal_iou"]["mean"] >= IOU_FLOOR, out
+
+
+def test_refinement_restores_a_swapped_actor_and_keeps_the_original():
+    truth = generate_recording("hot3d", "refine", seed=3)
+    f, t = truth.frames, truth.frames.t_s
+    objects = [ObjectTrack(nm, t, np.asarray(p, np.float32)) for nm, p in truth.extras["objects"].items()]
+    hand = [p for p in truth.primitives if p.actor in ("left_hand", "right_hand")][0]
+    wrong = hand.model_copy(update={"actor": "left_hand" if hand.actor == "right_hand" else "right_hand"})
+    (row,) = score_primitives([wrong], f, objects, truth.extras["camera_to_world"])
+    assert row.actor_ok is False and row.actor == wrong.actor
+    assert row.actor_refined == hand.actor and row.refined
+    (clean,) = score_primitives([hand], f, objects, truth.extras["camera_to_world"])
+    assert clean.actor_ok is True and clean.actor_refined == hand.actor
+    assert 0.0 <= clean.coverage <= 1.0
+
+
+def test_injection_is_what_it_says():
+    truth = generate_recording("egodex", "inject", seed=5, num_primitives=8)
+    inj = inject_errors(truth.primitives, truth.recording.duration_s, np.random.default_rng(0), wrong_actor_rate=1.0)
+    by_id = {p.primitive_id: p for p in truth.primitives}
+    for q in inj.primitives:
+        p = by_id[q.primitive_id]
+        assert (q.actor != p.actor) == (q.primitive_id in inj.wrong_actor)
+        assert (q.t_start != p.t_start) == (q.primitive_id in inj.shifted)
+        if q.primitive_id in inj.shifted:
+            assert 0.5 <= abs(q.t_start - p.t_start) <= 1.5 + 1e-6
+
+
+def test_ingest_writes_derived_primitives_and_scores(tmp_path):
+    from openego_assets import warehouse
+    from openego_assets.ingest import ingest_source
+    from openego_assets.samples import write_samples
+    from schemas.records import SourceRoot
+
+    write_samples("hot3d", tmp_path / "raw", seed=0, num_recordings=2)
+    data_dir = tmp_path / "data"
+    ingest_source(data_dir, "hot3d", [SourceRoot(reader="hot3d", root=str(tmp_path / "raw"))])
+    warehouse.refresh_catalog(data_dir)
+    con = warehouse.connect(data_dir)
+    try:
+        n_prims, n_derived = con.execute(
+            "SELECT count(*), count(*) FILTER (origin_detail LIKE 'derived:v1%') FROM primitives"
+        ).fetchone()
+        scored = con.execute(
+            "SELECT count(*) FROM primitives p JOIN primitive_scores s USING (primitive_id)"
+        ).fetchone()[0]
+    finally:
+        con.close()
+    assert n_derived > 0
+    assert scored == n_prims  # every primitive of every origin has its score row
