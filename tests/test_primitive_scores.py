@@ -74,3 +74,13 @@ def test_ingest_writes_derived_primitives_and_scores(tmp_path):
         con.close()
     assert n_derived > 0
     assert scored == n_prims  # every primitive of every origin has its score row
+
+    from typer.testing import CliRunner
+
+    from orchestration.cli.main import app
+
+    res = CliRunner().invoke(app, ["report", "primitives", "--source", "hot3d", "--data-dir", str(data_dir)])
+    assert res.exit_code == 0, res.output
+    assert f"hot3d: {n_prims} primitives" in res.output and "| actor_agreement | count |" in res.output
+    res = CliRunner().invoke(app, ["report", "primitives", "--source", "hocap", "--data-dir", str(data_dir)])
+    assert res.exit_code == 1 and "no primitive scores for hocap" in res.output

@@ -115,6 +115,8 @@ def _object_and_verb(kin: Kinematics, hands: tuple[str, ...], t0: float, t1: flo
         d = _displacement(kin.objects[obj][sel])
         if d is None or np.linalg.norm(d) < OBJECT_MOVED_M:
             closes = _aperture_change(kin, hands[0], sel) < -0.02
+            if len(hands) == 2:
+                return obj, "grasp" if closes else "touch"
             return obj, "grasps" if closes else "touches"
         if d[1] < -LIFT_M:  # camera y points down: up is negative y
             return obj, "lift" if len(hands) == 2 else "picks up"

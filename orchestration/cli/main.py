@@ -494,10 +494,12 @@ def _print_metrics(data_dir: Path) -> None:
 
 def _register_subcommands() -> None:
     from orchestration.cli.api_commands import register as register_api
+    from orchestration.cli.report_commands import register as register_report
     from orchestration.cli.training_commands import register as register_training
 
     register_training(app)
     register_api(app)
+    register_report(app)
 
 
 _register_subcommands()
