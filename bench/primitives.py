@@ -59,7 +59,9 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
         f, t = truth.frames, truth.frames.t_s
         objects = [ObjectTrack(nm, t, np.asarray(p, np.float32)) for nm, p in truth.extras["objects"].items()]
         c2w = truth.extras["camera_to_world"]
-        inj = inject_errors(truth.primitives, truth.recording.duration_s, np.random.default_rng(seed * 7919 + i))
+        inj = inject_errors(
+            truth.primitives, truth.recording.duration_s, np.random.default_rng(seed * 7919 + i)
+        )
         n_prims += len(inj.primitives)
         for row in score_primitives(inj.primitives, f, objects, c2w):
             for kind, flagged, wrong in (
@@ -68,7 +70,9 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
             ):
                 if flagged or wrong:
                     counts[kind]["tp" if flagged and wrong else "fp" if flagged else "fn"] += 1
-        derived = DerivedAnnotator(c2w).annotate(ClipInput(truth.recording, f, 0.0, float(t[-1]), objects=objects))
+        derived = DerivedAnnotator(c2w).annotate(
+            ClipInput(truth.recording, f, 0.0, float(t[-1]), objects=objects)
+        )
         inter = union = 0
         for h in ("left", "right"):
             want = _mask(truth.extras["motion_segments"][h], t)

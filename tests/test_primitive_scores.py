@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.primitives import run
-from openego_assets.annotation.base import ClipInput, ObjectTrack
+from openego_assets.annotation.base import ObjectTrack
 from openego_assets.annotation.scoring import score_primitives
 from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.primitive_errors import inject_errors
@@ -42,7 +42,9 @@ def test_refinement_restores_a_swapped_actor_and_keeps_the_original():
 
 def test_injection_is_what_it_says():
     truth = generate_recording("egodex", "inject", seed=5, num_primitives=8)
-    inj = inject_errors(truth.primitives, truth.recording.duration_s, np.random.default_rng(0), wrong_actor_rate=1.0)
+    inj = inject_errors(
+        truth.primitives, truth.recording.duration_s, np.random.default_rng(0), wrong_actor_rate=1.0
+    )
     by_id = {p.primitive_id: p for p in truth.primitives}
     for q in inj.primitives:
         p = by_id[q.primitive_id]

@@ -112,15 +112,15 @@ def _object_and_verb(kin: Kinematics, hands: tuple[str, ...], t0: float, t1: flo
         if d < dist:
             obj, dist = o, d
     if obj is not None and dist <= OBJECT_REACH_M:
-        d = _displacement(kin.objects[obj][sel])
-        if d is None or np.linalg.norm(d) < OBJECT_MOVED_M:
+        moved = _displacement(kin.objects[obj][sel])
+        if moved is None or np.linalg.norm(moved) < OBJECT_MOVED_M:
             closes = _aperture_change(kin, hands[0], sel) < -0.02
             if len(hands) == 2:
                 return obj, "grasp" if closes else "touch"
             return obj, "grasps" if closes else "touches"
-        if d[1] < -LIFT_M:  # camera y points down: up is negative y
+        if moved[1] < -LIFT_M:  # camera y points down: up is negative y
             return obj, "lift" if len(hands) == 2 else "picks up"
-        if d[1] > LIFT_M:
+        if moved[1] > LIFT_M:
             return obj, "put down" if len(hands) == 2 else "puts down"
         return obj, "move" if len(hands) == 2 else "moves"
     return None, _motion_verb(kin, hands, sel)
@@ -151,7 +151,9 @@ def _motion_verb(kin: Kinematics, hands: tuple[str, ...], sel: np.ndarray) -> st
         (2, False): "back toward the body",
     }[(ax, bool(d[ax] > 0))]
     if grasp:
-        return f"{'reach' if plural else 'reaches'} {direction} and {'grasp' if plural else 'grasps'} an object"
+        return (
+            f"{'reach' if plural else 'reaches'} {direction} and {'grasp' if plural else 'grasps'} an object"
+        )
     return f"{'move' if plural else 'moves'} {direction}"
 
 
@@ -166,7 +168,12 @@ def _held_by_other(kin: Kinematics, hands: tuple[str, ...], t0: float, t1: float
         return None
     obj, dist = _closest_object(kin, other, sel)
     ap = s.aperture[sel]
-    if obj is None or dist > OBJECT_REACH_M or not np.isfinite(ap).any() or np.nanmedian(ap) > HOLD_APERTURE_M:
+    if (
+        obj is None
+        or dist > OBJECT_REACH_M
+        or not np.isfinite(ap).any()
+        or np.nanmedian(ap) > HOLD_APERTURE_M
+    ):
         return None
     return other, obj
 

@@ -96,7 +96,9 @@ def object_positions(objects: list[ObjectTrack], t: np.ndarray) -> dict[str, np.
 class HandSignals:
     wrist: np.ndarray  # (T, 3) filled and smoothed wrist, camera frame
     grip_point: np.ndarray  # (T, 3) fingertip centroid (thumb, index, middle)
-    speed: np.ndarray  # (T,) wrist speed, m/s (world frame when the camera poses are known), NaN where unknown
+    speed: (
+        np.ndarray
+    )  # (T,) wrist speed, m/s (world frame when the camera poses are known), NaN where unknown
     aperture: np.ndarray  # (T,) m
     aperture_rate: np.ndarray  # (T,) m/s
     held_speed: np.ndarray  # (T,) speed of the object in the hand, 0 when none
@@ -155,14 +157,16 @@ def hand_kinematics(
     hands: dict[str, HandSignals] = {}
     for h in HANDS:
         j = np.asarray(frames.joints(h), np.float64)
-        vis = np.asarray(frames.visible(h), bool)
+        vis: np.ndarray = np.asarray(frames.visible(h), bool)
         wrist_raw = np.where(vis[:, :1], j[:, 0], np.nan)
         wrist = _smooth(_fill_gaps(wrist_raw, t, MAX_FILL_S), t, SMOOTH_S)
-        tips_ok = vis[:, list(TIPS)].all(axis=1)
+        tips_ok: np.ndarray = np.asarray(vis[:, list(TIPS)].all(axis=1))
         grip = np.where(tips_ok[:, None], j[:, list(TIPS)].mean(axis=1), np.nan)
         grip = _smooth(_fill_gaps(grip, t, MAX_FILL_S), t, SMOOTH_S)
         with np.errstate(invalid="ignore"):
-            ap = 0.5 * (np.linalg.norm(j[:, 4] - j[:, 8], axis=1) + np.linalg.norm(j[:, 4] - j[:, 12], axis=1))
+            ap = 0.5 * (
+                np.linalg.norm(j[:, 4] - j[:, 8], axis=1) + np.linalg.norm(j[:, 4] - j[:, 12], axis=1)
+            )
         ap = _smooth(_fill_gaps(ap[:, None], t, MAX_FILL_S), t, SMOOTH_S)[:, 0]
         speed = _rate(_smooth(_fill_gaps(_to_world(wrist_raw, c2w), t, MAX_FILL_S), t, SMOOTH_S), t)
         ap_rate = np.abs(np.gradient(ap, t)) if len(t) > 1 else np.full(len(t), np.nan)

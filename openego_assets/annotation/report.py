@@ -12,7 +12,12 @@ import numpy as np
 MIN_ACTOR_OK_SHARE = 0.8  # of the primitives whose actor could be judged
 MIN_BOUNDARIES_OK_SHARE = 0.6
 MIN_MEAN_COVERAGE = 0.5
-HIST_BINS = {"actor_agreement": (0.0, 1.0), "onset_drift_s": (-3.0, 3.0), "end_drift_s": (-3.0, 3.0), "coverage": (0.0, 1.0)}
+HIST_BINS = {
+    "actor_agreement": (0.0, 1.0),
+    "onset_drift_s": (-3.0, 3.0),
+    "end_drift_s": (-3.0, 3.0),
+    "coverage": (0.0, 1.0),
+}
 
 
 def _hist(values: np.ndarray, lo: float, hi: float, bins: int = 6) -> list[tuple[str, int]]:
@@ -52,9 +57,17 @@ def summarize(con: duckdb.DuckDBPyConnection, source: str | None = None, worst: 
                 k: _hist(v[np.isfinite(v)], *HIST_BINS[k]) for k, v in col.items() if np.isfinite(v).any()
             },
             "worst": [
-                {"primitive_id": r[1], "actor": r[3], "actor_agreement": r[4], "onset_drift_s": r[5],
-                 "end_drift_s": r[6], "coverage": r[7], "label": r[11]}
-                for r in bad if r[8] is False or r[9] is False
+                {
+                    "primitive_id": r[1],
+                    "actor": r[3],
+                    "actor_agreement": r[4],
+                    "onset_drift_s": r[5],
+                    "end_drift_s": r[6],
+                    "coverage": r[7],
+                    "label": r[11],
+                }
+                for r in bad
+                if r[8] is False or r[9] is False
             ],  # fmt: skip
         }
     return out
@@ -65,7 +78,10 @@ def failures(summary: dict[str, Any]) -> list[str]:
     bad = []
     if summary["actor_ok_share"] is not None and summary["actor_ok_share"] < MIN_ACTOR_OK_SHARE:
         bad.append(f"actor_ok share {summary['actor_ok_share']:.2f} < {MIN_ACTOR_OK_SHARE}")
-    if summary["boundaries_ok_share"] is not None and summary["boundaries_ok_share"] < MIN_BOUNDARIES_OK_SHARE:
+    if (
+        summary["boundaries_ok_share"] is not None
+        and summary["boundaries_ok_share"] < MIN_BOUNDARIES_OK_SHARE
+    ):
         bad.append(f"boundaries_ok share {summary['boundaries_ok_share']:.2f} < {MIN_BOUNDARIES_OK_SHARE}")
     if summary["mean_coverage"] is not None and summary["mean_coverage"] < MIN_MEAN_COVERAGE:
         bad.append(f"mean coverage {summary['mean_coverage']:.2f} < {MIN_MEAN_COVERAGE}")
@@ -87,7 +103,10 @@ def markdown(source: str, s: dict[str, Any]) -> str:
     for k, hist in s["histograms"].items():
         lines += [f"| {k} | count |", "|---|---|"] + [f"| {b} | {c} |" for b, c in hist] + [""]
     if s["worst"]:
-        lines += ["| worst primitive | actor | agreement | onset drift s | end drift s | label |", "|---|---|---|---|---|---|"]
+        lines += [
+            "| worst primitive | actor | agreement | onset drift s | end drift s | label |",
+            "|---|---|---|---|---|---|",
+        ]
         for w in s["worst"]:
             lines.append(
                 f"| {w['primitive_id']} | {w['actor']} | {w['actor_agreement']} | {w['onset_drift_s']} | "

@@ -112,8 +112,10 @@ def score_primitives(
         person = p.actor == Actor.PERSON.value  # names no hand: no onset to compare with
         d0 = None if person else _nearest(onsets, p.t_start)
         d1 = None if person else _nearest(offsets, p.t_end)
-        bounds_ok = None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S and d1 >= -END_EARLY_MAX_S
-        t0, t1, actor = p.t_start, p.t_end, p.actor
+        bounds_ok = (
+            None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S and d1 >= -END_EARLY_MAX_S
+        )
+        t0, t1, actor = p.t_start, p.t_end, str(p.actor)
         if refine and not person:
             if ok is False:
                 actor = kinematic_actor(kin, p.t_start, p.t_end)
@@ -140,7 +142,8 @@ def score_primitives(
                 coverage=round(_coverage(kin, p.actor, p.t_start, p.t_end), 4),
                 actor_ok=ok,
                 boundaries_ok=bounds_ok,
-                refined=(round(t0, 4), round(t1, 4), actor) != (round(p.t_start, 4), round(p.t_end, 4), p.actor),
+                refined=(round(t0, 4), round(t1, 4), actor)
+                != (round(p.t_start, 4), round(p.t_end, 4), p.actor),
                 t_start_refined=round(t0, 4),
                 t_end_refined=round(t1, 4),
                 actor_refined=actor,

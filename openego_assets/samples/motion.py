@@ -364,7 +364,9 @@ def _visibility(
     return vis
 
 
-def motion_segments(hands: dict[str, dict[str, list]], merge_s: float = 1e-6) -> dict[str, list[tuple[float, float]]]:
+def motion_segments(
+    hands: dict[str, dict[str, list]], merge_s: float = 1e-6
+) -> dict[str, list[tuple[float, float]]]:
     """Per hand, the spans over which its scripted wrist or grip changes (keyframe to keyframe).
 
     These are the motion-defined truth segments a derived segmentation is measured against; the

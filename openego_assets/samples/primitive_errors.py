@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.records import Primitive
+from schemas.sources import Actor
 
 _SWAP = {"left_hand": "right_hand", "right_hand": "left_hand"}
 
@@ -39,7 +40,8 @@ def inject_errors(
         q = p.model_copy()
         if p.actor in ("left_hand", "right_hand", "both_hands"):
             if rng.random() < wrong_actor_rate:
-                q.actor = _SWAP.get(p.actor) or ("left_hand" if rng.random() < 0.5 else "right_hand")
+                new = _SWAP.get(p.actor) or ("left_hand" if rng.random() < 0.5 else "right_hand")
+                q = q.model_copy(update={"actor": Actor(new)})
                 wrong.add(p.primitive_id)
             if rng.random() < shift_rate:
                 length = p.t_end - p.t_start

@@ -103,9 +103,12 @@ def _object_tracks(
     out = []
     for k, oid in enumerate(object_ids):
         world = poses[k, :, 4:7]
-        world = np.where(missing_rows(poses[k][:, None, :])[:, None], np.nan, world)
+        gone = np.asarray(missing_rows(poses[k][:, None, :]), bool)
+        world = np.where(gone[:, None], np.nan, world)
         cam = apply_rigid(pv_from_world, world[:, None, :])[:, 0]
-        out.append(ObjectTrack(OBJECT_NAMES.get(oid, oid), np.asarray(t_s, np.float64), cam.astype(np.float32)))
+        out.append(
+            ObjectTrack(OBJECT_NAMES.get(oid, oid), np.asarray(t_s, np.float64), cam.astype(np.float32))
+        )
     return out
 
 

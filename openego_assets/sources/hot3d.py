@@ -612,7 +612,9 @@ def _object_names(folder: Path) -> dict[str, str]:
             return {
                 str(k): str(v["instance_name"])
                 for k, v in lib.items()
-                if isinstance(v, dict) and "instance_name" in v and v.get("instance_type", "object") == "object"
+                if isinstance(v, dict)
+                and "instance_name" in v
+                and v.get("instance_type", "object") == "object"
             }
     return {}
 
