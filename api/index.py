@@ -6,6 +6,7 @@ The folder is built by api/index_build.py; its layout is described in api/index_
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import functools
 import hashlib
 import json
@@ -46,7 +47,16 @@ class ClipRow:
     objects: list[str]
     t_start: float
     t_end: float
+    # The span the primitive scoring refined (docs/primitives.md); the original where none.
+    t_start_refined: float | None = None
+    t_end_refined: float | None = None
     score_units: int | None = None  # BM25 score in 1e-6 units (text search only)
+
+    def with_spans(self, spans: str) -> ClipRow:
+        """This clip with its original span, or (spans="refined") its refined one as t_start/t_end."""
+        if spans != "refined" or self.t_start_refined is None or self.t_end_refined is None:
+            return self
+        return dataclasses.replace(self, t_start=self.t_start_refined, t_end=self.t_end_refined)
 
     @property
     def score(self) -> float | None:

@@ -25,7 +25,7 @@ from openego_assets.atomic import replace_dir, temp_dir_for
 from schemas.sources import ACTORS, SOURCE_IDS
 
 log = logging.getLogger("openego.api.index_build")
-_INPUT_TABLES = ("recordings", "primitives", "license_manifest")
+_INPUT_TABLES = ("recordings", "primitives", "license_manifest", "primitive_scores")
 
 
 def _input_files_hash(data_dir: str | Path, salt: str, partitions: str) -> str:
@@ -68,10 +68,14 @@ def _build_sql(data_dir: str | Path) -> list[str]:
             SELECT p.primitive_id, p.recording_id, split_part(p.recording_id, '/', 1) AS source,
                    r.task, t.task_id, p.actor, p.label, coalesce(p.objects, []) AS objects,
                    array_to_string(coalesce(p.objects, []), ' ') AS objects_text, p.t_start, p.t_end,
+                   coalesce(s.t_start_refined, p.t_start) AS t_start_refined,
+                   coalesce(s.t_end_refined, p.t_end) AS t_end_refined,
                    sc.code AS src, ac.code AS act, coalesce(r.rec_ord, 0) AS rec_ord,
                    -- 64-bit text key: two different texts colliding has probability ~n^2/2^65
                    hash(p.label, array_to_string(coalesce(p.objects, []), ' ')) AS text_id
             FROM {src["primitives"]} p LEFT JOIN recs r USING (recording_id)
+            LEFT JOIN {src["primitive_scores"]} s
+              ON s.primitive_id = p.primitive_id AND s.recording_id = p.recording_id
             LEFT JOIN tasks t ON t.task = r.task
             JOIN source_codes sc ON sc.source = split_part(p.recording_id, '/', 1)
             JOIN actor_codes ac ON ac.actor = p.actor""",
@@ -82,7 +86,7 @@ def _build_sql(data_dir: str | Path) -> list[str]:
             SELECT (row_number() OVER () - 1)::INTEGER AS seq, * FROM (
               SELECT {clip_id_sql("primitive_id")} AS clip_id,
                      primitive_id, recording_id, source, task, task_id, actor, label, objects, t_start,
-                     t_end, text_id, src, act
+                     t_end, t_start_refined, t_end_refined, text_id, src, act
               FROM prims ORDER BY src, task_id NULLS LAST, act, rec_ord, t_start, primitive_id)""",
         "PRAGMA create_fts_index('texts', 'text_id', 'label', 'objects_text', stemmer = 'porter', "
         "stopwords = 'english', ignore = '(\\.|[^a-z0-9])+', strip_accents = 1, lower = 1, overwrite = 1)",

@@ -28,12 +28,15 @@ from pathlib import Path
 import duckdb
 import duckdb_extension_fts
 
-INDEX_FORMAT = 6
+INDEX_FORMAT = 7
 BM25_K1 = 1.2
 BM25_B = 0.75
 WEIGHT_SCALE = 1_000_000
 # The columns of clips.arrow, rows by seq.
-CLIP_COLUMNS = "seq, clip_id, primitive_id, recording_id, source, task, actor, label, objects, t_start, t_end"
+CLIP_COLUMNS = (
+    "seq, clip_id, primitive_id, recording_id, source, task, actor, label, objects, t_start, t_end, "
+    "t_start_refined, t_end_refined"
+)
 
 FTS_EXTENSION = (
     Path(duckdb_extension_fts.__file__).resolve().parent

@@ -47,7 +47,7 @@ def test_materialize_every_source_partition_and_all_checks_pass(release_sample, 
         )
         assert result.success
         evals = result.get_asset_check_evaluations()
-        assert len(evals) == 8
+        assert len(evals) == 9
         assert all(e.passed for e in evals), [(e.check_name, e.description) for e in evals if not e.passed]
     con = warehouse.connect(data_dir)
     assert con.execute("select count(distinct source) from recordings").fetchone()[0] == 6
@@ -116,6 +116,7 @@ def test_one_multi_asset_reads_each_source_once():
         "hand_frames",
         "primitives",
         "quarantine",
+        "primitive_scores",
     }
     assert not ingest_source.can_subset  # its tables are published together or not at all
 

@@ -86,3 +86,56 @@ def test_ingest_writes_derived_primitives_and_scores(tmp_path):
     assert f"hot3d: {n_prims} primitives" in res.output and "| actor_agreement | count |" in res.output
     res = CliRunner().invoke(app, ["report", "primitives", "--source", "hocap", "--data-dir", str(data_dir)])
     assert res.exit_code == 1 and "no primitive scores for hocap" in res.output
+
+
+def test_api_serves_original_or_refined_spans(tmp_path):
+    import httpx
+    from live_server import LiveServer
+
+    from api.keys import KeyStore
+    from api.main import create_app
+    from api.settings import ApiSettings
+    from openego_assets import warehouse
+    from openego_assets.ingest import ingest_source
+    from openego_assets.licenses import LICENSES
+    from openego_assets.samples import write_samples
+    from schemas.records import SourceRoot
+
+    write_samples("holoassist", tmp_path / "raw", seed=0, num_recordings=2)
+    data_dir = tmp_path / "data"
+    ingest_source(data_dir, "holoassist", [SourceRoot(reader="holoassist", root=str(tmp_path / "raw"))])
+    warehouse.refresh_catalog(data_dir)
+    con = warehouse.connect(data_dir)
+    try:
+        want = {
+            r[0]: (r[1], r[2], r[3], r[4])
+            for r in con.execute(
+                "SELECT p.label || p.recording_id, p.t_start, p.t_end, s.t_start_refined, s.t_end_refined "
+                "FROM primitives p JOIN primitive_scores s USING (primitive_id)"
+            ).fetchall()
+        }
+    finally:
+        con.close()
+    assert any(v[:2] != v[2:] for v in want.values()), "no refined span to tell the two apart"
+    key = KeyStore.for_data_dir(data_dir).create("p", ["holoassist"], LICENSES)[0]
+    app = create_app(ApiSettings(data_dir=data_dir, rate_per_s=0))
+    with LiveServer(app) as s, httpx.Client(base_url=s.url, headers={"X-API-Key": key}, timeout=20) as c:
+        got = {}
+        for spans in ("original", "refined"):
+            r = c.get("/v1/clips", params={"source": "holoassist", "limit": 100, "spans": spans})
+            assert r.status_code == 200, r.text
+            got[spans] = {
+                i["label"] + i["recording_id"]: (i["t_start"], i["t_end"]) for i in r.json()["items"]
+            }
+        assert got["original"] == {k: v[:2] for k, v in want.items()}
+        assert got["refined"] == {k: v[2:] for k, v in want.items()}
+        clip = next(
+            i
+            for i in r.json()["items"]
+            if got["refined"][i["label"] + i["recording_id"]]
+            != got["original"][i["label"] + i["recording_id"]]
+        )
+        j = c.get(f"/v1/clips/{clip['clip_id']}/joints", params={"spans": "refined"}).json()
+        assert (j["t_start"], j["t_end"]) == (clip["t_start"], clip["t_end"])
+        assert all(clip["t_start"] <= f["t_s"] <= clip["t_end"] for f in j["frames"])
+        assert c.get("/v1/clips", params={"spans": "bogus"}).status_code == 422

@@ -25,9 +25,14 @@ router = APIRouter(tags=["clips"])
 
 SourceParam = Literal["captaincook4d", "hoi4d", "holoassist", "egodex", "hot3d", "hocap"]
 ActorParam = Literal["left_hand", "right_hand", "both_hands", "person"]
+SpansParam = Literal["original", "refined"]
+SPANS_DESCRIPTION = (
+    "original: the primitive's own span; refined: snapped to the hands' motion (docs/primitives.md)"
+)
 
 
-def _page_body(page) -> bytes:
+def _page_body(page, spans: str = "original") -> bytes:
+    rows = [r.with_spans(spans) for r in page.items]
     items = [
         {
             "clip_id": r.clip_id,
@@ -41,7 +46,7 @@ def _page_body(page) -> bytes:
             "t_end": r.t_end,
             "score": r.score,
         }
-        for r in page.items
+        for r in rows
     ]
     # The body is the ClipsPage model (see response_model, and the schemathesis test); written
     # directly, since revalidating 1,000 items costs more than the query.
@@ -88,6 +93,7 @@ async def list_clips(
     ] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = 50,
     cursor: Annotated[str | None, Query(max_length=MAX_CURSOR_CHARS)] = None,
+    spans: Annotated[SpansParam, Query(description=SPANS_DESCRIPTION)] = "original",
 ) -> Response:
     q = ClipQuery(task, actor, text, source, commercial_use, limit, cursor)
     index, settings = service.index, service.settings
@@ -96,7 +102,7 @@ async def list_clips(
         page = run_clip_query(
             index, access, q, service.cursors, max_limit=settings.max_limit, deadline=deadline
         )
-        return _page_body(page)
+        return _page_body(page, spans)
 
     body = await run_work(service, access.principal, work)
     return Response(body, media_type="application/json")

@@ -16,6 +16,7 @@ from api.deps import AccessDep, ServiceDep
 from api.frames import FRAME_COLUMNS
 from api.index import ClipRow, check_deadline
 from api.models import ClipJoints
+from api.routes.clips import SPANS_DESCRIPTION, SpansParam
 from api.work import run_work
 from openego_assets.arrow_utils import fixed_to_numpy
 from schemas.joints import JOINT_NAMES, NUM_JOINTS
@@ -101,6 +102,7 @@ async def clip_joints(
     clip_id: Annotated[str, PathParam(max_length=1000)],
     format: Annotated[Format | None, Query(description="overrides Accept")] = None,
     accept: Annotated[str | None, Header(include_in_schema=False)] = None,
+    spans: Annotated[SpansParam, Query(description=SPANS_DESCRIPTION)] = "original",
 ) -> Response:
     index, frames, fmt = service.index, service.frames, choose_format(format, accept)
     # Visibility is part of the lookup: a clip of a source this key may not see is a miss, on
@@ -108,6 +110,7 @@ async def clip_joints(
     clip = index.clip(clip_id, sorted(access.visible))
     if clip is None:
         raise HTTPException(404, "unknown clip")
+    clip = clip.with_spans(spans)
 
     def work(deadline: float) -> Response:
         table = frames.read(clip.source, clip.recording_id, clip.t_start, clip.t_end)

@@ -15,6 +15,7 @@ import numpy as np
 
 from openego_assets.annotation.base import ClipInput
 from openego_assets.annotation.kinematics import HANDS, Kinematics, hand_kinematics
+from openego_assets.annotation.scoring import kinematic_actor
 from schemas.records import Primitive
 from schemas.sources import Actor, Origin
 
@@ -72,9 +73,13 @@ def _actor_spans(kin: Kinematics) -> list[tuple[tuple[str, ...], float, float]]:
         for j, (b0, b1) in enumerate(segs["right"]):
             overlap = min(a1, b1) - max(a0, b0)
             shorter = min(a1 - a0, b1 - b0)
-            if not used["right"][j] and shorter > 0 and overlap >= BOTH_OVERLAP * shorter:
+            t0, t1 = min(a0, b0), max(a1, b1)
+            together = not used["right"][j] and shorter > 0 and overlap >= BOTH_OVERLAP * shorter
+            # Both act only if the motion is balanced too (the scoring's own rule), else one hand
+            # moves while the other merely shifts: two one-hand primitives.
+            if together and kinematic_actor(kin, t0, t1) == Actor.BOTH_HANDS.value:
                 used["left"][i] = used["right"][j] = True
-                out.append((("left", "right"), min(a0, b0), max(a1, b1)))
+                out.append((("left", "right"), t0, t1))
                 break
     for h in HANDS:
         out += [((h,), s0, s1) for k, (s0, s1) in enumerate(segs[h]) if not used[h][k]]

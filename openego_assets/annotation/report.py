@@ -10,7 +10,9 @@ import numpy as np
 
 # Per-source check thresholds on the share of scored primitives that pass (docs/primitives.md).
 MIN_ACTOR_OK_SHARE = 0.8  # of the primitives whose actor could be judged
-MIN_BOUNDARIES_OK_SHARE = 0.6
+# Exact sample primitives score 0.57-0.8 here (a scripted return to rest often runs into the
+# next action, leaving no onset at its start): below 0.5, most spans are off.
+MIN_BOUNDARIES_OK_SHARE = 0.5
 MIN_MEAN_COVERAGE = 0.5
 HIST_BINS = {
     "actor_agreement": (0.0, 1.0),

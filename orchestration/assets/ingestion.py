@@ -19,6 +19,7 @@ from dagster import (
 )
 
 from openego_assets import ingest, quality, warehouse
+from openego_assets.annotation import report as primitive_report
 from orchestration.partitions import source_partitions
 from orchestration.resources import OpenEgoResource
 
@@ -59,6 +60,7 @@ RAW_RECORDINGS, HAND_FRAMES, PRIMITIVES, QUARANTINE = (
     AssetKey("primitives"),
     AssetKey("quarantine"),
 )
+PRIMITIVE_SCORES = AssetKey("primitive_scores")
 # Checks whose failure at ERROR severity blocks the training assets (orchestration.training_assets).
 INGESTION_CHECK_SPECS = [
     AssetCheckSpec(
@@ -78,6 +80,13 @@ INGESTION_CHECK_SPECS = [
         "bone_lengths_stable", asset=HAND_FRAMES, description="bone lengths constant over a recording"
     ),
     AssetCheckSpec("primitives_inside_recording", asset=PRIMITIVES),
+    # WARN: a heuristic verdict on the language, not broken data; it does not block training.
+    AssetCheckSpec(
+        "primitive_scores_within_thresholds",
+        asset=PRIMITIVE_SCORES,
+        description="shares of primitives whose actor and boundaries agree with the hands' motion, and "
+        "their joints' coverage, above the thresholds of docs/primitives.md",
+    ),
 ]
 
 
@@ -107,6 +116,12 @@ INGESTION_CHECK_SPECS = [
             QUARANTINE,
             group_name=GROUP,
             description="Recordings whose files are bad: which file, and why.",
+        ),
+        AssetSpec(
+            PRIMITIVE_SCORES,
+            group_name=GROUP,
+            description="Every primitive checked against the hands: actor agreement, onset/end drift, "
+            "coverage, and the refined span and actor (docs/primitives.md).",
         ),
     ],
     check_specs=INGESTION_CHECK_SPECS,
@@ -188,6 +203,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             )
         ],
     )
+    yield _primitive_scores_result(cfg.data_dir, source)
     yield MaterializeResult(
         asset_key=QUARANTINE,
         metadata={
@@ -204,6 +220,42 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
                     {"quarantined": len(res.quarantined), "recordings": total, "limit": limit},
                 ),
                 asset_key=QUARANTINE,
+            )
+        ],
+    )
+
+
+def _primitive_scores_result(data_dir, source: str) -> MaterializeResult:
+    """Distributions and worst examples as metadata; the per-source thresholds as a WARN check."""
+    con = warehouse.connect(data_dir)
+    try:
+        summary = primitive_report.summarize(con, source).get(source)
+    finally:
+        con.close()
+    if summary is None:
+        outcome = quality.CheckOutcome(True, "no primitives to score", {})
+        meta: dict = {"primitives": 0}
+    else:
+        bad = primitive_report.failures(summary)
+        outcome = quality.CheckOutcome(
+            not bad,
+            "; ".join(bad) or "within thresholds",
+            {k: summary[k] for k in ("actor_ok_share", "boundaries_ok_share", "mean_coverage", "refined")},
+        )
+        meta = {
+            "primitives": summary["primitives"],
+            "by_origin": MetadataValue.json(summary["by_origin"]),
+            "summary": MetadataValue.md(primitive_report.markdown(source, summary)),
+        }
+    return MaterializeResult(
+        asset_key=PRIMITIVE_SCORES,
+        metadata=meta,
+        check_results=[
+            _check(
+                "primitive_scores_within_thresholds",
+                outcome,
+                AssetCheckSeverity.WARN,
+                asset_key=PRIMITIVE_SCORES,
             )
         ],
     )
