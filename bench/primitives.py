@@ -4,7 +4,8 @@ Sample recordings (openego_assets.samples.motion, the writers' ground truth) get
 primitives with known errors injected (openego_assets.samples.primitive_errors: wrong actor on
 20% of the hand primitives, whole span shifted by 0.5-1.5 s on 20%). The product's scoring
 (openego_assets.annotation.scoring) flags `actor_ok == False` and `boundaries_ok == False`; we
-report precision and recall per error kind (target >= 0.9 each). The derived annotator's
+report precision and recall per error kind (target >= 0.9 each), over all primitives and over
+those without the other kind of error (`*_alone`). The derived annotator's
 segments are compared with the writers' motion-defined truth segments (`motion_segments`, when
 each hand's script moves it): temporal IoU per recording over both hands (target >= 0.7).
 
@@ -50,7 +51,8 @@ def _pr(tp: int, fp: int, fn: int) -> dict[str, float | int]:
 
 
 def run(num_recordings: int = 60, seed: int = 0) -> dict:
-    counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in ("wrong_actor", "shifted")}
+    kinds = ("wrong_actor", "shifted", "wrong_actor_alone", "shifted_alone")
+    counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in kinds}
     ious: list[float] = []
     n_prims = 0
     for i in range(num_recordings):
@@ -64,10 +66,18 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
         )
         n_prims += len(inj.primitives)
         for row in score_primitives(inj.primitives, f, objects, c2w):
-            for kind, flagged, wrong in (
-                ("wrong_actor", row.actor_ok is False, row.primitive_id in inj.wrong_actor),
-                ("shifted", row.boundaries_ok is False, row.primitive_id in inj.shifted),
-            ):
+            pid = row.primitive_id
+            checks = [
+                ("wrong_actor", row.actor_ok is False, pid in inj.wrong_actor),
+                ("shifted", row.boundaries_ok is False, pid in inj.shifted),
+            ]
+            # "_alone": only primitives without the other kind of error (a shifted span puts the
+            # other hand's action in it; a wrong actor brings the wrong hand's onsets).
+            if pid not in inj.shifted:
+                checks.append(("wrong_actor_alone", row.actor_ok is False, pid in inj.wrong_actor))
+            if pid not in inj.wrong_actor:
+                checks.append(("shifted_alone", row.boundaries_ok is False, pid in inj.shifted))
+            for kind, flagged, wrong in checks:
                 if flagged or wrong:
                     counts[kind]["tp" if flagged and wrong else "fp" if flagged else "fn"] += 1
         derived = DerivedAnnotator(c2w).annotate(

@@ -12,14 +12,14 @@ from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.primitive_errors import inject_errors
 
 # Floors below the bench's measured numbers (docs/primitives.md): a regression trips them.
-RECALL_FLOOR = {"wrong_actor": 0.85, "shifted": 0.55}
-PRECISION_FLOOR = {"wrong_actor": 0.5, "shifted": 0.35}
-IOU_FLOOR = 0.65
+RECALL_FLOOR = {"wrong_actor": 0.85, "shifted": 0.55, "wrong_actor_alone": 0.85, "shifted_alone": 0.6}
+PRECISION_FLOOR = {"wrong_actor": 0.6, "shifted": 0.3, "wrong_actor_alone": 0.85, "shifted_alone": 0.45}
+IOU_FLOOR = 0.75
 
 
 def test_injected_errors_are_found_above_a_floor():
-    out = run(num_recordings=12, seed=1)
-    for kind in ("wrong_actor", "shifted"):
+    out = run(num_recordings=18, seed=1)
+    for kind in RECALL_FLOOR:
         assert out[kind]["tp"] + out[kind]["fn"] > 0, out
         assert out[kind]["recall"] >= RECALL_FLOOR[kind], out
         assert out[kind]["precision"] >= PRECISION_FLOOR[kind], out
@@ -139,3 +139,13 @@ def test_api_serves_original_or_refined_spans(tmp_path):
         assert (j["t_start"], j["t_end"]) == (clip["t_start"], clip["t_end"])
         assert all(clip["t_start"] <= f["t_s"] <= clip["t_end"] for f in j["frames"])
         assert c.get("/v1/clips", params={"spans": "bogus"}).status_code == 422
+
+
+def test_check_thresholds_fail_on_a_bad_source():
+    from openego_assets.annotation.report import failures
+
+    good = {"actor_ok_share": 0.95, "boundaries_ok_share": 0.7, "mean_coverage": 0.9}
+    assert failures(good) == []
+    bad = failures({"actor_ok_share": 0.4, "boundaries_ok_share": 0.1, "mean_coverage": 0.2})
+    assert len(bad) == 3 and "actor_ok share 0.40" in bad[0]
+    assert failures({"actor_ok_share": None, "boundaries_ok_share": None, "mean_coverage": None}) == []

@@ -10,9 +10,10 @@ import numpy as np
 
 # Per-source check thresholds on the share of scored primitives that pass (docs/primitives.md).
 MIN_ACTOR_OK_SHARE = 0.8  # of the primitives whose actor could be judged
-# Exact sample primitives score 0.57-0.8 here (a scripted return to rest often runs into the
-# next action, leaving no onset at its start): below 0.5, most spans are off.
-MIN_BOUNDARIES_OK_SHARE = 0.5
+# Exact sample primitives score 0.43-0.8 here (a scripted return to rest often runs into the
+# next action, and slow reaches start below the onset threshold): the boundary test is weak, so
+# this only catches a source whose spans are mostly off (docs/primitives.md).
+MIN_BOUNDARIES_OK_SHARE = 0.3
 MIN_MEAN_COVERAGE = 0.5
 HIST_BINS = {
     "actor_agreement": (0.0, 1.0),

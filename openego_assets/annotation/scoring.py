@@ -26,7 +26,7 @@ from schemas.sources import Actor
 
 SCORER = "scoring:v1"
 SINGLE_SHARE_MIN = 0.6  # a named single hand must do at least this share of the motion
-BOTH_BALANCE_MIN = 0.5  # both_hands: the quieter hand moves at least half as much as the mean
+BOTH_BALANCE_MIN = 0.3  # both_hands: the quieter hand does at least 15% of the motion (bimanual actions are often asymmetric)
 MIN_MOTION_M = 0.02  # less total travel than this in the span: nothing to judge the actor by
 ONSET_DRIFT_MAX_S = 0.4  # |onset_drift_s| above this flags the span's boundaries
 # The hands keep moving after an action (returning to rest), so only an offset well before t_end
