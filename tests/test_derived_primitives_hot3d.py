@@ -1,15 +1,19 @@
-"""Derived primitives on the real HOT3D sample (the toolkit's P0003_c701bd11, 1.1 s, Aria).
+"""Derived primitives on the real HOT3D samples (the toolkit's own test sequences).
 
-Independent evidence in the fixture: `dynamic_objects.csv` says (in the world frame, read here
-with the csv module, not the reader) that no object moves more than a few millimetres in the
-clip, and the hands barely move. A plausible annotator therefore claims no action on an object
-there; and the object tracks the reader gives are the CSV's poses carried into the camera by the
-same poses as the hands (the right hand is next to the white mug in both).
+Independent evidence in the fixtures, read here with the csv module, not the reader:
+- P0002_273c2819 (Quest3, 0.47 s): in `dynamic_objects.csv` the mouse is the only object that
+  travels (about 10 cm in the world; every other object < 1 cm), and in `box2d_objects.csv` /
+  `box2d_hands.csv` the mouse's 2D box lies inside the right hand's box in every frame of stream
+  1201-1 while the mouse is mostly hidden (visibility ratio < 0.5): the right hand moves the
+  mouse. The annotator must say exactly that.
+- P0003_c701bd11 (Aria, 1.1 s): no object moves more than a few millimetres and the hands barely
+  move, so no primitive may claim an object is picked up, moved or put down.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -21,23 +25,79 @@ from openego_assets.annotation.kinematics import hand_kinematics
 from openego_assets.annotation.pipeline import annotate_and_score
 from openego_assets.sources import get_reader
 
-SEQ = Path(__file__).parent / "fixtures" / "real" / "hot3d" / "P0003_c701bd11"
+ROOT = Path(__file__).parent / "fixtures" / "real" / "hot3d"
+SEQ = ROOT / "P0003_c701bd11"
+QUEST = ROOT / "P0002_273c2819"
+
+
+def _read(folder: Path):
+    reader = get_reader("hot3d")
+    (ref,) = [r for r in reader.discover(ROOT) if r.native_id == folder.name]
+    return reader.read(ref)
 
 
 @pytest.fixture(scope="module")
 def data():
-    reader = get_reader("hot3d")
-    (ref,) = [r for r in reader.discover(SEQ.parent) if r.native_id == SEQ.name]
-    return reader.read(ref)
+    return _read(SEQ)
 
 
-def _world_travel() -> dict[str, float]:
-    with (SEQ / "dynamic_objects.csv").open() as fh:
+def _world_travel(folder: Path = SEQ, path: bool = False) -> dict[str, float]:
+    """Per object name, its world-frame net displacement (or path length) from the CSV."""
+    names = {
+        k: v["instance_name"]
+        for k, v in json.loads((ROOT / "object_library" / "instance.json").read_text()).items()
+    }
+    with (folder / "dynamic_objects.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    by: dict[str, list[list[float]]] = {}
+    by: dict[str, dict[int, list[float]]] = {}
     for r in rows:
-        by.setdefault(r["object_uid"], []).append([float(r[f"t_wo_{a}[m]"]) for a in "xyz"])
-    return {uid: float(np.linalg.norm(np.asarray(p)[-1] - np.asarray(p)[0])) for uid, p in by.items()}
+        by.setdefault(names[r["object_uid"]], {})[int(r["timestamp[ns]"])] = [
+            float(r[f"t_wo_{a}[m]"]) for a in "xyz"
+        ]
+    out = {}
+    for nm, poses in by.items():
+        p = np.asarray([poses[k] for k in sorted(poses)])
+        out[nm] = float(
+            np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if path else np.linalg.norm(p[-1] - p[0])
+        )
+    return out
+
+
+def _boxes(
+    folder: Path, stream: str = "1201-1"
+) -> tuple[dict[int, list[float]], dict[int, tuple[list[float], float]]]:
+    """Right-hand boxes and mouse boxes (with visibility) per timestamp of `stream`."""
+    names = {
+        k: v["instance_name"]
+        for k, v in json.loads((ROOT / "object_library" / "instance.json").read_text()).items()
+    }
+    box = ("x_min[pixel]", "x_max[pixel]", "y_min[pixel]", "y_max[pixel]")
+    with (folder / "box2d_hands.csv").open() as fh:
+        hands = {int(r["timestamp[ns]"]): [float(r[k]) for k in box] for r in csv.DictReader(fh)
+                 if r["stream_id"] == stream and r["hand_index"] == "1"}  # fmt: skip
+    with (folder / "box2d_objects.csv").open() as fh:
+        mouse = {int(r["timestamp[ns]"]): ([float(r[k]) for k in box], float(r["visibility_ratio[%]"]))
+                 for r in csv.DictReader(fh) if r["stream_id"] == stream and names[r["object_uid"]] == "mouse"}  # fmt: skip
+    return hands, mouse
+
+
+def test_real_quest_sequence_right_hand_moves_the_mouse():
+    # The independent evidence first: the mouse alone travels, under the right hand.
+    travel = _world_travel(QUEST, path=True)
+    assert travel["mouse"] > 0.05 and all(v < 0.01 for k, v in travel.items() if k != "mouse"), travel
+    hands, mouse = _boxes(QUEST)
+    assert hands and set(mouse) <= set(hands)
+    for ts, (b, vis) in mouse.items():
+        h = hands[ts]
+        assert h[0] <= b[0] and b[1] <= h[1] and h[2] <= b[2] and b[3] <= h[3] + 30, (ts, h, b)
+        assert vis < 0.5  # hidden by the hand holding it
+    q = _read(QUEST)
+    clip = ClipInput(q.recording, q.frames, 0.0, float(q.frames.t_s[-1]), objects=q.objects)
+    (p,) = DerivedAnnotator(q.extras["camera_to_world"]).annotate(clip)
+    assert (p.actor, p.objects, p.label) == ("right_hand", ["mouse"], "right hand moves the mouse")
+    assert p.t_end - p.t_start >= 0.8 * float(q.frames.t_s[-1])  # it moves the whole clip
+    derived, scores = annotate_and_score(q, [])
+    assert [s.actor_ok for s in scores] == [True] and scores[0].coverage == 1.0
 
 
 def test_object_tracks_are_named_from_the_library_and_follow_the_csv(data):
@@ -46,8 +106,7 @@ def test_object_tracks_are_named_from_the_library_and_follow_the_csv(data):
     for o in data.objects:
         assert o.position.shape == (len(data.frames), 3) and np.isfinite(o.position).all()
         assert (o.position[:, 2] > 0).all()  # in front of the camera
-    # The camera moves a little: camera-frame travel of a still object is the head's, a few cm.
-    assert max(_world_travel().values()) < 0.01
+    assert max(_world_travel().values()) < 0.01  # nothing moves in this sequence
 
 
 def test_derived_primitives_are_plausible_for_what_happens(data):

@@ -23,6 +23,7 @@ VERSION = "derived:v1"
 BOTH_OVERLAP = 0.5  # two hands' segments overlapping this share of the shorter one act together
 OBJECT_REACH_M = 0.08  # the acting fingertips come this close to an object: it is the object acted on
 OBJECT_MOVED_M = 0.03  # an object displaced this much over the span was moved by the hand
+OBJECT_TRAVEL_M = 0.05  # ... or one that travels this far, back and forth (a mouse, a wiping cloth)
 HOLD_APERTURE_M = 0.06  # a still hand this closed and this near an object holds it
 LIFT_M = 0.04  # vertical displacement that makes a move a lift or a put-down
 WORD = {"left": "left hand", "right": "right hand"}
@@ -101,14 +102,6 @@ def _closest_object(kin: Kinematics, hand: str, sel: np.ndarray) -> tuple[str | 
     return best, dist
 
 
-def _displacement(track: np.ndarray) -> np.ndarray | None:
-    ok = np.isfinite(track).all(axis=1)
-    if ok.sum() < 2:
-        return None
-    idx = np.flatnonzero(ok)
-    return track[idx[-1]] - track[idx[0]]
-
-
 def _object_and_verb(kin: Kinematics, hands: tuple[str, ...], t0: float, t1: float) -> tuple[str | None, str]:
     sel = _sel(kin, t0, t1)
     obj, dist = None, np.inf
@@ -117,8 +110,10 @@ def _object_and_verb(kin: Kinematics, hands: tuple[str, ...], t0: float, t1: flo
         if d < dist:
             obj, dist = o, d
     if obj is not None and dist <= OBJECT_REACH_M:
-        moved = _displacement(kin.objects[obj][sel])
+        moved = kin.displacement(kin.objects[obj], sel)
         if moved is None or np.linalg.norm(moved) < OBJECT_MOVED_M:
+            if kin.travel(kin.object_speed[obj], sel) >= OBJECT_TRAVEL_M:  # back and forth
+                return obj, "move" if len(hands) == 2 else "moves"
             closes = _aperture_change(kin, hands[0], sel) < -0.02
             if len(hands) == 2:
                 return obj, "grasp" if closes else "touch"
@@ -142,7 +137,7 @@ def _aperture_change(kin: Kinematics, hand: str, sel: np.ndarray) -> float:
 def _motion_verb(kin: Kinematics, hands: tuple[str, ...], sel: np.ndarray) -> str:
     """No object identified: an attribute description of the motion (direction, grasp)."""
     plural = len(hands) == 2
-    d = _displacement(kin.hands[hands[0]].wrist[sel])
+    d = kin.displacement(kin.hands[hands[0]].wrist, sel)
     grasp = _aperture_change(kin, hands[0], sel) < -0.02
     if d is None:
         return "move" if plural else "moves"

@@ -114,6 +114,27 @@ class Kinematics:
     hands: dict[str, HandSignals]
     objects: dict[str, np.ndarray]  # name -> (T, 3)
     object_speed: dict[str, np.ndarray]  # name -> (T,)
+    camera_to_world: np.ndarray | None = None  # (T, 4, 4) when known
+
+    def displacement(self, track: np.ndarray, sel: np.ndarray) -> np.ndarray | None:
+        """Net displacement of a (T, 3) camera-frame track over the frames `sel`, in the axes of
+        the camera at the first of them: head motion (known poses) does not count as motion."""
+        idx = np.flatnonzero(sel & np.isfinite(track).all(axis=1))
+        if len(idx) < 2:
+            return None
+        a, b = idx[0], idx[-1]
+        if self.camera_to_world is None:
+            return track[b] - track[a]
+        c = self.camera_to_world
+        wa = c[a, :3, :3] @ track[a] + c[a, :3, 3]
+        wb = c[b, :3, :3] @ track[b] + c[b, :3, 3]
+        return c[a, :3, :3].T @ (wb - wa)
+
+    def travel(self, speed: np.ndarray, sel: np.ndarray) -> float:
+        """Path length of a (T,) speed over the frames `sel` (m)."""
+        if sel.sum() < 2:
+            return 0.0
+        return float((np.nan_to_num(speed[sel]) * np.gradient(self.t)[sel]).sum())
 
     def segments(self, hand: str, merge_gap_s: float | None = None) -> list[tuple[float, float]]:
         return activity_segments(self.t, self.hands[hand].activity, merge_gap_s)
@@ -188,7 +209,7 @@ def hand_kinematics(
             visible=vis[:, 0],
             activity=np.nan_to_num(act),
         )
-    return Kinematics(t, hands, objs, obj_speed)
+    return Kinematics(t, hands, objs, obj_speed, c2w)
 
 
 def activity_segments(
