@@ -55,6 +55,15 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
     counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in kinds}
     ious: list[float] = []
     n_prims = 0
+    # Refinement: wrong actors restored, shifted starts brought back, clean starts left alone.
+    refine = {
+        "actor_restored": 0,
+        "actor_wrong": 0,
+        "start_restored": 0,
+        "shifted": 0,
+        "clean_moved": 0,
+        "clean": 0,
+    }
     for i in range(num_recordings):
         source = SOURCES[i % len(SOURCES)]
         truth = generate_recording(source, f"bench_{i:04d}", seed=seed * 100_000 + i)
@@ -65,8 +74,19 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
             truth.primitives, truth.recording.duration_s, np.random.default_rng(seed * 7919 + i)
         )
         n_prims += len(inj.primitives)
+        truth_by_id = {p.primitive_id: p for p in truth.primitives}
         for row in score_primitives(inj.primitives, f, objects, c2w):
             pid = row.primitive_id
+            true = truth_by_id[pid]
+            if pid in inj.wrong_actor:
+                refine["actor_wrong"] += 1
+                refine["actor_restored"] += int(row.actor_refined == true.actor)
+            if pid in inj.shifted:
+                refine["shifted"] += 1
+                refine["start_restored"] += int(abs(row.t_start_refined - true.t_start) <= 0.3)
+            elif pid not in inj.wrong_actor and true.actor != "person":
+                refine["clean"] += 1
+                refine["clean_moved"] += int(abs(row.t_start_refined - true.t_start) > 0.3)
             checks = [
                 ("wrong_actor", row.actor_ok is False, pid in inj.wrong_actor),
                 ("shifted", row.boundaries_ok is False, pid in inj.shifted),
@@ -95,6 +115,11 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
         "primitives": n_prims,
         "seed": seed,
         **{kind: _pr(**c) for kind, c in counts.items()},
+        "refinement": {
+            "wrong_actor_restored": round(refine["actor_restored"] / max(1, refine["actor_wrong"]), 4),
+            "shifted_start_within_0.3s": round(refine["start_restored"] / max(1, refine["shifted"]), 4),
+            "clean_start_moved_over_0.3s": round(refine["clean_moved"] / max(1, refine["clean"]), 4),
+        },
         "derived_temporal_iou": {
             "mean": round(float(np.mean(ious)), 4),
             "p10": round(float(np.percentile(ious, 10)), 4),

@@ -101,9 +101,9 @@ def test_api_serves_original_or_refined_spans(tmp_path):
     from openego_assets.samples import write_samples
     from schemas.records import SourceRoot
 
-    write_samples("holoassist", tmp_path / "raw", seed=0, num_recordings=2)
+    write_samples("hot3d", tmp_path / "raw", seed=0, num_recordings=3)
     data_dir = tmp_path / "data"
-    ingest_source(data_dir, "holoassist", [SourceRoot(reader="holoassist", root=str(tmp_path / "raw"))])
+    ingest_source(data_dir, "hot3d", [SourceRoot(reader="hot3d", root=str(tmp_path / "raw"))])
     warehouse.refresh_catalog(data_dir)
     con = warehouse.connect(data_dir)
     try:
@@ -117,12 +117,12 @@ def test_api_serves_original_or_refined_spans(tmp_path):
     finally:
         con.close()
     assert any(v[:2] != v[2:] for v in want.values()), "no refined span to tell the two apart"
-    key = KeyStore.for_data_dir(data_dir).create("p", ["holoassist"], LICENSES)[0]
+    key = KeyStore.for_data_dir(data_dir).create("p", ["hot3d"], LICENSES)[0]
     app = create_app(ApiSettings(data_dir=data_dir, rate_per_s=0))
     with LiveServer(app) as s, httpx.Client(base_url=s.url, headers={"X-API-Key": key}, timeout=20) as c:
         got = {}
         for spans in ("original", "refined"):
-            r = c.get("/v1/clips", params={"source": "holoassist", "limit": 100, "spans": spans})
+            r = c.get("/v1/clips", params={"source": "hot3d", "limit": 100, "spans": spans})
             assert r.status_code == 200, r.text
             got[spans] = {
                 i["label"] + i["recording_id"]: (i["t_start"], i["t_end"]) for i in r.json()["items"]

@@ -10,7 +10,8 @@ Scores (one `PrimitiveScore` row per primitive):
 - `coverage`: share of the span's frames in which the actor's wrist is tracked.
 
 Refinement (`refine=True`, the default): the actor becomes the one the kinematics say when
-`actor_ok` is false; each boundary snaps to the nearest onset/offset within `SNAP_WINDOW_S`.
+`actor_ok` is false; when `boundaries_ok` is false or the actor changed, each boundary snaps to
+the nearest onset/offset of the (refined) actor's merged segments within `SNAP_WINDOW_S`.
 The primitive's own row is never changed: the refined values sit beside the scores.
 """
 
@@ -100,8 +101,10 @@ def score_primitives(
 ) -> list[PrimitiveScore]:
     """One score row per primitive of one recording (frames: the whole recording)."""
     kin = kin or hand_kinematics(frames, objects, camera_to_world)
-    # Unmerged runs: two actions of one hand separated by a short pause are two onsets.
+    # Judging: unmerged runs (two actions of one hand separated by a short pause are two onsets).
+    # Snapping: the segmentation's merged segments (a pause inside an action is no new start).
     segs = {h: kin.segments(h, merge_gap_s=0.0) for h in ("left", "right")}
+    merged = {h: kin.segments(h) for h in ("left", "right")}
     rows = []
     for p in primitives:
         hands = _hands(p.actor)
@@ -119,17 +122,17 @@ def score_primitives(
         if refine and not person:
             if ok is False:
                 actor = kinematic_actor(kin, p.t_start, p.t_end)
-            new_hands = _hands(actor)
-            if actor != p.actor:  # snap to the motion of the hand that really acts
-                onsets = [s for h in new_hands for s, _ in segs[h]]
-                offsets = [e for h in new_hands for _, e in segs[h]]
-            s0, s1 = _nearest(onsets, p.t_start), _nearest(offsets, p.t_end)
-            if s0 is not None and abs(s0) <= SNAP_WINDOW_S:
-                t0 = p.t_start + s0
-            if s1 is not None and abs(s1) <= SNAP_WINDOW_S:
-                t1 = p.t_end + s1
-            if t1 <= t0:  # the snaps crossed: keep the original span
-                t0, t1 = p.t_start, p.t_end
+            # Only a span the check flags (or whose actor changed) moves: a good one stays put.
+            if bounds_ok is False or actor != p.actor:
+                new_hands = _hands(actor)  # snap to the motion of the hand that really acts
+                s0 = _nearest([s for h in new_hands for s, _ in merged[h]], p.t_start)
+                s1 = _nearest([e for h in new_hands for _, e in merged[h]], p.t_end)
+                if s0 is not None and abs(s0) <= SNAP_WINDOW_S:
+                    t0 = p.t_start + s0
+                if s1 is not None and abs(s1) <= SNAP_WINDOW_S:
+                    t1 = p.t_end + s1
+                if t1 <= t0:  # the snaps crossed: keep the original span
+                    t0, t1 = p.t_start, p.t_end
         rows.append(
             PrimitiveScore(
                 primitive_id=p.primitive_id,
