@@ -349,7 +349,13 @@ class EgoDexReader:
             rec,
             frames,
             primitives,
-            extras={"attrs": attrs, "has_confidences": conf is not None, "release_task": release_task},
+            extras={
+                "attrs": attrs,
+                "has_confidences": conf is not None,
+                "release_task": release_task,
+                # Head poses, so the primitive scoring measures hand speed in the world frame.
+                "camera_to_world": self._camera_to_world(cam),
+            },
         )
         return data  # shapes and the NaN/mask rule hold by construction; the ingest validates
 
@@ -379,6 +385,13 @@ class EgoDexReader:
             raise ReaderError(path, f"camera/intrinsic has shape {K.shape} or non-finite values")
         attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
         return cam, world, conf, attrs, K
+
+    def _camera_to_world(self, cam: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) T_world_camera with the OpenCV camera axes _to_camera maps into."""
+        out = np.asarray(cam, np.float64).copy()
+        if self.camera_axes == "arkit":
+            out[:, :3, :3] = out[:, :3, :3] @ ARKIT_TO_OPENCV
+        return out
 
     def _to_camera(self, cam: np.ndarray, world: np.ndarray) -> np.ndarray:
         """World joints (N,J,3) -> OpenCV camera frame with T_world_camera (N,4,4): R^T (p - t).
