@@ -24,6 +24,7 @@ from openego_assets.annotation.derived import DerivedAnnotator
 from openego_assets.annotation.kinematics import hand_kinematics
 from openego_assets.annotation.pipeline import annotate_and_score
 from openego_assets.sources import get_reader
+from schemas.records import Primitive
 
 ROOT = Path(__file__).parent / "fixtures" / "real" / "hot3d"
 SEQ = ROOT / "P0003_c701bd11"
@@ -122,6 +123,25 @@ def test_derived_primitives_are_plausible_for_what_happens(data):
     g = kin.hands["right"].grip_point
     mug = kin.objects["mug_white"]
     assert np.nanmin(np.linalg.norm(mug - g, axis=1)) < 0.1
+
+
+def test_derived_annotator_is_the_pluggable_interface(data):
+    from openego_assets.annotation.base import Annotator
+
+    assert isinstance(DerivedAnnotator(), Annotator)
+
+    class Fixed:  # any Annotator plugs into the pipeline in its place
+        name = "fixed"
+
+        def annotate(self, clip):
+            rid = clip.recording.recording_id
+            return [
+                Primitive(primitive_id=f"{rid}#fixed", recording_id=rid, t_start=clip.t_start, t_end=clip.t_end,
+                          actor="left_hand", label="left hand rests", origin="derived", origin_detail="fixed")
+            ]  # fmt: skip
+
+    derived, scores = annotate_and_score(data, [], annotator=Fixed())
+    assert [p.label for p in derived] == ["left hand rests"] and len(scores) == 1
 
 
 def test_pipeline_scores_every_primitive_of_the_real_sequence(data):
