@@ -18,6 +18,7 @@ from schemas.records import (
     HandFrameRow,
     LicenseInfo,
     Primitive,
+    PrimitiveScore,
     QuarantineEntry,
     Recording,
     SplitRow,
@@ -71,6 +72,8 @@ ROW_MODELS: dict[str, type[BaseModel]] = {
     "quarantine": QuarantineEntry,
     "evaluation_metrics": EvaluationMetricRow,
     "tasks": TaskRow,
+    # issue 12: primitive verification
+    "primitive_scores": PrimitiveScore,
 }
 TABLES: dict[str, pa.Schema] = {name: arrow_schema(m) for name, m in ROW_MODELS.items()}
 UNPARTITIONED: frozenset[str] = frozenset({"evaluation_metrics"})
@@ -83,3 +86,4 @@ SPLITS = TABLES["splits"]
 TASKS = TABLES["tasks"]
 QUARANTINE = TABLES["quarantine"]
 EVALUATION_METRICS = TABLES["evaluation_metrics"]
+PRIMITIVE_SCORES = TABLES["primitive_scores"]

@@ -498,6 +498,7 @@ def _register_subcommands() -> None:
     from orchestration.cli.distributed_commands import register as register_distributed
     from orchestration.cli.export_commands import register as register_export
     from orchestration.cli.plot_commands import register as register_plot
+    from orchestration.cli.report_commands import register as register_report
     from orchestration.cli.training_commands import register as register_training
 
     register_training(app)
@@ -506,6 +507,7 @@ def _register_subcommands() -> None:
     register_plot(app)
     register_export(app)
     register_annotate(app)
+    register_report(app)
 
 
 _register_subcommands()
