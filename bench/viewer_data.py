@@ -5,8 +5,8 @@
 - hot3d/P0001_0a2c3f: no video, a FisheyeRadTanThinPrism camera model (HOT3D's), so projection
   goes through `transforms.fisheye.project_points`.
 
-The primitives of hocap/demo_0000 also get rows in a `primitive_scores` table (made-up numbers, a
-stand-in for the scorer's table: the viewer shows whatever numeric columns it has).
+The primitives of hocap/demo_0000 also get `primitive_scores` rows with chosen numbers (the viewer
+shows a primitive's numeric scores).
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import json
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from bench.warehouse_gen import write_warehouse
 from openego_assets import warehouse
@@ -24,6 +23,8 @@ from openego_assets.render.clip_data import SCORES_TABLE
 from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.render import render_recording_video
 from openego_assets.transforms import fisheye
+from schemas.records import PrimitiveScore
+from schemas.tables import TABLES
 
 VIEWER_RECORDINGS = [
     ("hocap", "demo_0000", "make coffee", True),
@@ -53,15 +54,27 @@ def build_viewer_warehouse(
             rec.recording.video_uri = str(path.resolve())
         truth[rec.recording_id] = rec
     write_warehouse(data_dir, truth.values(), license_manifest=True, refresh=True)
+    # Scores for one recording's primitives (numbers chosen, not computed), in the table's own schema.
     scored = truth["hocap/demo_0000"].primitives
-    scores = pa.table(
-        {
-            "primitive_id": [p.primitive_id for p in scored],
-            "label_motion_agreement": [round(0.5 + 0.1 * i, 3) for i in range(len(scored))],
-            "frames": pa.array([10 + i for i in range(len(scored))], pa.int32()),
-        }
+    rows = [
+        PrimitiveScore(
+            primitive_id=p.primitive_id,
+            recording_id=p.recording_id,
+            origin=p.origin,
+            actor=p.actor,
+            actor_agreement=round(0.5 + 0.1 * i, 3),
+            onset_drift_s=0.1 * i,
+            end_drift_s=-0.1 * i,
+            coverage=1.0,
+            t_start_refined=p.t_start,
+            t_end_refined=p.t_end,
+            actor_refined=p.actor,
+            scorer="viewer-test",
+        ).model_dump()
+        for i, p in enumerate(scored)
+    ]
+    warehouse.write_partition(
+        data_dir, SCORES_TABLE, "hocap", pa.Table.from_pylist(rows, schema=TABLES[SCORES_TABLE])
     )
-    part = warehouse.warehouse_dir(data_dir) / SCORES_TABLE / "source=hocap" / "part-0.parquet"
-    part.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(scores, part)
+    warehouse.refresh_catalog(data_dir)
     return truth

@@ -109,7 +109,8 @@ def test_endpoints_are_gated_like_the_joints(srv):
     v = httpx.get(f"{srv['url']}/v1/clips/{clip}/view", headers=full, timeout=30).json()
     assert v["recording"]["has_video"] and v["recording"]["camera"] == "pinhole"
     assert [t["current"] for t in v["timeline"]].count(True) == 1
-    assert v["timeline"][0]["scores"] == {"label_motion_agreement": 0.5, "frames": 10.0}
+    scores = v["timeline"][0]["scores"]
+    assert scores["actor_agreement"] == 0.5 and scores["coverage"] == 1.0 and scores["onset_drift_s"] == 0.0
     # A recording without scores (the table has none of its primitives): empty, not an error.
     other = encode_clip_id(srv["truth"]["egodex/add_remove_lid/0"].primitives[0].primitive_id)
     w = httpx.get(f"{srv['url']}/v1/clips/{other}/view", headers=full, timeout=30).json()
@@ -177,7 +178,7 @@ def test_a_clip_shows_its_skeleton_on_the_video_and_its_timeline(srv, browser):
     assert [c.get_attribute("data-clip-id") for c in current] == [clip]
     rows = browser.find_elements(By.CSS_SELECTOR, "#timeline-table tr.current")
     assert [r.get_attribute("data-clip-id") for r in rows] == [clip]
-    assert "label_motion_agreement 0.500" in rows[0].text  # its scores, from primitive_scores
+    assert "actor_agreement 0.500" in rows[0].text  # its scores, from primitive_scores
     # Clicking another primitive of the timeline opens it and moves the highlight.
     other = next(s for s in segs if s.get_attribute("data-clip-id") != clip)
     other_id = other.get_attribute("data-clip-id")

@@ -96,7 +96,7 @@ def view_body(service: Service, clip: ClipRow, deadline: float | None = None) ->
     t_s = service.frames.read(clip.source, clip.recording_id, clip.t_start, clip.t_end)["t_s"].to_pylist()
     check_deadline(deadline)
     prims = clip_data.recording_primitives(service.data_dir, clip.source, clip.recording_id)
-    scores = clip_data.primitive_scores(service.data_dir, [p["primitive_id"] for p in prims])
+    scores = clip_data.primitive_scores(service.data_dir, clip.source, clip.recording_id)
     timeline = [
         {
             "clip_id": encode_clip_id(p["primitive_id"]),

@@ -21,11 +21,11 @@ SCORES_TABLE = "primitive_scores"
 
 
 def _rows(data_dir: str | Path, table: str, source: str, recording_id: str) -> list[dict[str, Any]]:
-    files = sorted(warehouse.partition_dir(data_dir, table, source).glob("*.parquet"))
-    if not files:
-        return []
-    t = pq.read_table(files, schema=TABLES[table], filters=[("recording_id", "=", recording_id)])
-    return t.to_pylist()
+    parts = [
+        warehouse.read_parquet(f, schema=TABLES[table], filters=[("recording_id", "=", recording_id)])
+        for f in warehouse.table_files(data_dir, table, source)  # every shard's files (local or s3://)
+    ]
+    return [row for t in parts for row in t.to_pylist()]
 
 
 def recording_row(data_dir: str | Path, source: str, recording_id: str) -> dict[str, Any] | None:
@@ -38,24 +38,16 @@ def recording_primitives(data_dir: str | Path, source: str, recording_id: str) -
     return sorted(rows, key=lambda r: (r["t_start"], r["t_end"], r["primitive_id"]))
 
 
-def primitive_scores(data_dir: str | Path, primitive_ids: list[str]) -> dict[str, dict[str, float]]:
-    """Numeric columns of the scores table by primitive id; {} while there is no such table."""
-    base = warehouse.warehouse_dir(data_dir) / SCORES_TABLE
-    files = sorted(base.rglob("*.parquet")) if base.is_dir() else []
-    if not files or not primitive_ids:
-        return {}
-    if "primitive_id" not in pq.read_schema(files[0]).names:
-        raise ValueError(f"{files[0]}: a {SCORES_TABLE} table without a primitive_id column")
-    t = pq.read_table(files, filters=[("primitive_id", "in", list(primitive_ids))])
-    numeric = [
-        f.name
-        for f in t.schema
-        if f.name != "primitive_id" and (pa.types.is_floating(f.type) or pa.types.is_integer(f.type))
-    ]
+def primitive_scores(data_dir: str | Path, source: str, recording_id: str) -> dict[str, dict[str, float]]:
+    """The numeric scores of a recording's primitives (`primitive_scores`), by primitive id."""
     out: dict[str, dict[str, float]] = {}
-    for row in t.select(["primitive_id", *numeric]).to_pylist():
-        vals = {k: float(v) for k, v in row.items() if k != "primitive_id" and v is not None}
-        out.setdefault(row["primitive_id"], {}).update({k: v for k, v in vals.items() if math.isfinite(v)})
+    for row in _rows(data_dir, SCORES_TABLE, source, recording_id):
+        vals = {
+            k: float(v)
+            for k, v in row.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        }
+        out.setdefault(row["primitive_id"], {}).update(vals)
     return out
 
 
