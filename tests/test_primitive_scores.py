@@ -12,8 +12,9 @@ from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.primitive_errors import inject_errors
 
 # Floors below the bench's measured numbers (docs/primitives.md): a regression trips them.
-RECALL_FLOOR = {"wrong_actor": 0.85, "shifted": 0.55, "wrong_actor_alone": 0.85, "shifted_alone": 0.6}
-PRECISION_FLOOR = {"wrong_actor": 0.6, "shifted": 0.3, "wrong_actor_alone": 0.85, "shifted_alone": 0.45}
+# This run (18 recordings, seed 1) measures wrong actor 1.0 / 1.0 and shifted 0.6 / 0.9.
+RECALL_FLOOR = {"wrong_actor": 0.9, "shifted": 0.8, "wrong_actor_alone": 0.9, "shifted_alone": 0.8}
+PRECISION_FLOOR = {"wrong_actor": 0.9, "shifted": 0.5, "wrong_actor_alone": 0.9, "shifted_alone": 0.5}
 IOU_FLOOR = 0.75
 
 

@@ -4,9 +4,19 @@ Scores (one `PrimitiveScore` row per primitive):
 - `actor_agreement`: a single hand's share of the two hands' motion in the span (wrist travel
   plus the travel of an object it holds); for `both_hands`, the quieter hand's motion over the
   mean of the two (1 = equal). Null for `person`, or when neither hand moves at all.
-- `onset_drift_s` / `end_drift_s`: from t_start (t_end) to the nearest motion onset (offset) of
-  the named hand(s), signed (positive: the motion starts after the span does). Null when the
-  actor never moves in the recording.
+- `onset_drift_s` / `end_drift_s`: from t_start (t_end) to the acting hand's motion onset
+  (offset), signed (positive: the motion starts after the span does). The acting hand is the
+  named one unless the actor check contradicts it (then the kinematic one), so a wrong actor is
+  not also a boundary error. When the primitive names a tracked object that the acting hand
+  grasps near the span, the onset is the start of the reach that ends in that grasp (the last
+  wrist-speed onset before the grasp at which the fingertips were still `REACH_MIN_M` away);
+  otherwise the nearest onset of the hand's activity runs. Null when the actor never moves.
+
+Actor with a named, tracked object: the hand whose fingertips close on it (within `GRASP_M`,
+the midpoint of both hands' fingertips for `both_hands`) within `GRASP_WINDOW_S` of the span
+settles the question when the motion share and the grasp disagree: a named single hand that
+grasps the object while the other does not is right even if the other hand moves more in the
+(perhaps shifted) span; a contradicted actor becomes the single hand that grasps it.
 - `coverage`: share of the span's frames in which the actor's wrist is tracked.
 
 Refinement (`refine=True`, the default): the actor becomes the one the kinematics say when
@@ -20,21 +30,30 @@ from __future__ import annotations
 import numpy as np
 
 from openego_assets.annotation.base import ObjectTrack
-from openego_assets.annotation.kinematics import Kinematics, hand_kinematics
+from openego_assets.annotation.kinematics import (
+    EDGE_LEVEL,
+    OFF_LEVEL,
+    SPEED_ON_MPS,
+    Kinematics,
+    hand_kinematics,
+)
 from openego_assets.recording import HandFrames
 from schemas.records import Primitive, PrimitiveScore
 from schemas.sources import Actor
 
-SCORER = "scoring:v1"
+SCORER = "scoring:v2"
 SINGLE_SHARE_MIN = 0.6  # a named single hand must do at least this share of the motion
 BOTH_BALANCE_MIN = 0.3  # both_hands: the quieter hand does at least 15% of the motion (bimanual actions are often asymmetric)
 MIN_MOTION_M = 0.02  # less total travel than this in the span: nothing to judge the actor by
 ONSET_DRIFT_MAX_S = 0.4  # |onset_drift_s| above this flags the span's boundaries
-# The hands keep moving after an action (returning to rest), so only an offset well before t_end
-# (end_drift_s below minus this) flags the end.
-END_EARLY_MAX_S = 2.0
 MIN_COVERAGE = 0.5  # both_hands: a hand tracked in less of the span than this cannot be judged
 SNAP_WINDOW_S = 2.0  # refinement moves a boundary at most this far
+GRASP_M = 0.02  # fingertip centroid this close to the named object: the hand holds it
+GRASP_WINDOW_S = 2.0  # a grasp this far outside the span still belongs to it (spans can be off)
+REACH_MIN_M = 0.06  # the reach starts where the fingertips were at least this much farther away
+REACH_MAX_S = 3.0  # a reach is not longer than this
+ONSET_RATIO = 0.5  # a wrist-speed dip below this share of the next peak (within ONSET_PEAK_S) starts a motion
+ONSET_PEAK_S = 0.4
 
 
 def _hands(actor: str) -> tuple[str, ...]:
@@ -81,6 +100,80 @@ def _nearest(events: list[float], t: float) -> float | None:
     return float(arr[np.argmin(np.abs(arr - t))] - t)
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[(first, last)] index runs where `mask` is true."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _grip_distance(kin: Kinematics, actor: str, obj: str) -> np.ndarray:
+    """(T,) distance of the actor's fingertip centroid (both hands: their midpoint) to `obj`."""
+    g = np.mean([kin.hands[h].grip_point for h in _hands(actor)], axis=0)
+    with np.errstate(invalid="ignore"):
+        return np.nan_to_num(np.linalg.norm(g - kin.objects[obj], axis=1), nan=np.inf)
+
+
+def _grasps(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> list[tuple[int, int]]:
+    """Runs of frames in which the actor holds `obj`, near the span [t0, t1]."""
+    near = _grip_distance(kin, actor, obj) <= GRASP_M
+    return [
+        (a, b) for a, b in _runs(near) if kin.t[b] >= t0 - GRASP_WINDOW_S and kin.t[a] <= t1 + GRASP_WINDOW_S
+    ]
+
+
+def _speed_onsets(kin: Kinematics, actor: str) -> list[int]:
+    """Frames where a wrist starts to move: from rest (speed crossing its onset threshold) or
+    from a dip (a hand going straight from one motion into the next stops only for an instant)."""
+    t = kin.t
+    if len(t) < 3:
+        return []
+    wn = max(1, int(round(ONSET_PEAK_S / float(np.median(np.diff(t))))))
+    out: set[int] = set()
+    for h in _hands(actor):
+        s = np.nan_to_num(kin.hands[h].speed) / SPEED_ON_MPS
+        for i in range(1, len(t) - 1):
+            if s[i] <= s[i - 1] and s[i] <= s[i + 1]:
+                peak = s[i + 1 : i + 1 + wn].max()
+                if peak >= 1.0 and s[i] < ONSET_RATIO * peak:
+                    out.add(i)
+        rest, moving = 0, False
+        for i in range(len(t)):
+            if s[i] < EDGE_LEVEL:
+                rest = i
+            if s[i] >= 1.0 and not moving:
+                out.add(rest)
+            moving = s[i] >= OFF_LEVEL
+    return sorted(out)
+
+
+def grasp_evidence(
+    kin: Kinematics, obj: str | None, t0: float, t1: float
+) -> dict[str, list[tuple[int, int]]]:
+    """Per actor (left_hand, right_hand, both_hands), its grasps of `obj` near the span."""
+    if obj is None or obj not in kin.objects:
+        return {}
+    found = {
+        a: _grasps(kin, a, obj, t0, t1)
+        for a in (Actor.LEFT_HAND.value, Actor.RIGHT_HAND.value, Actor.BOTH_HANDS.value)
+    }
+    return {a: r for a, r in found.items() if r}
+
+
+def reach_onset(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> float | None:
+    """Start of the reach that ends in the actor's grasp of `obj` nearest the span, or None."""
+    runs = _grasps(kin, actor, obj, t0, t1)
+    if not runs:
+        return None
+    a, b = min(runs, key=lambda r: abs(kin.t[r[0]] + kin.t[r[1]] - t0 - t1))
+    d = _grip_distance(kin, actor, obj)
+    ons = [
+        i
+        for i in _speed_onsets(kin, actor)
+        if i <= a and kin.t[a] - kin.t[i] <= REACH_MAX_S and d[i] - d[a] >= REACH_MIN_M
+    ]
+    return float(kin.t[ons[-1]]) if ons else None
+
+
 def _coverage(kin: Kinematics, actor: str, t0: float, t1: float) -> float:
     sel = (kin.t >= t0) & (kin.t <= t1)
     if not sel.any():
@@ -107,32 +200,45 @@ def score_primitives(
     merged = {h: kin.segments(h) for h in ("left", "right")}
     rows = []
     for p in primitives:
-        hands = _hands(p.actor)
-        onsets = [s for h in hands for s, _ in segs[h]]
-        offsets = [e for h in hands for _, e in segs[h]]
         agreement = actor_agreement(kin, p.actor, p.t_start, p.t_end)
         ok = _agrees(p.actor, agreement)
         person = p.actor == Actor.PERSON.value  # names no hand: no onset to compare with
-        d0 = None if person else _nearest(onsets, p.t_start)
-        d1 = None if person else _nearest(offsets, p.t_end)
-        bounds_ok = (
-            None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S and d1 >= -END_EARLY_MAX_S
+        obj = p.objects[0] if p.objects else None
+        grasped = {} if person else grasp_evidence(kin, obj, p.t_start, p.t_end)
+        single = [a for a in grasped if a != Actor.BOTH_HANDS.value]
+        if ok is False and p.actor in single and len(single) == 1:
+            ok = True  # the named hand holds the object, the other does not: the span is off, not the actor
+        # The hand(s) that act: the named ones unless contradicted, so a wrong actor is judged once.
+        actor = str(p.actor)
+        if ok is False:
+            actor = single[0] if len(single) == 1 else kinematic_actor(kin, p.t_start, p.t_end)
+        acting = _hands(actor)
+        onsets = [s for h in acting for s, _ in segs[h]]
+        offsets = [e for h in acting for _, e in segs[h]]
+        reach = (
+            None if person or actor not in grasped else reach_onset(kin, actor, obj or "", p.t_start, p.t_end)
         )
-        t0, t1, actor = p.t_start, p.t_end, str(p.actor)
+        d0 = None if person else (reach - p.t_start if reach is not None else _nearest(onsets, p.t_start))
+        d1 = None if person else _nearest(offsets, p.t_end)
+        bounds_ok = None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S
+        t0, t1 = p.t_start, p.t_end
         if refine and not person:
-            if ok is False:
-                actor = kinematic_actor(kin, p.t_start, p.t_end)
             # Only a span the check flags (or whose actor changed) moves: a good one stays put.
             if bounds_ok is False or actor != p.actor:
-                new_hands = _hands(actor)  # snap to the motion of the hand that really acts
-                s0 = _nearest([s for h in new_hands for s, _ in merged[h]], p.t_start)
-                s1 = _nearest([e for h in new_hands for _, e in merged[h]], p.t_end)
+                s0 = (
+                    d0
+                    if reach is not None
+                    else _nearest([s for h in acting for s, _ in merged[h]], p.t_start)
+                )
+                s1 = _nearest([e for h in acting for _, e in merged[h]], p.t_end)
                 if s0 is not None and abs(s0) <= SNAP_WINDOW_S:
                     t0 = p.t_start + s0
                 if s1 is not None and abs(s1) <= SNAP_WINDOW_S:
                     t1 = p.t_end + s1
                 if t1 <= t0:  # the snaps crossed: keep the original span
                     t0, t1 = p.t_start, p.t_end
+        else:
+            actor = str(p.actor)
         rows.append(
             PrimitiveScore(
                 primitive_id=p.primitive_id,
