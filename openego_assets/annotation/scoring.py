@@ -49,8 +49,10 @@ ONSET_DRIFT_MAX_S = 0.4  # |onset_drift_s| above this flags the span's boundarie
 MIN_COVERAGE = 0.5  # both_hands: a hand tracked in less of the span than this cannot be judged
 SNAP_WINDOW_S = 2.0  # refinement moves a boundary at most this far
 GRASP_M = 0.02  # fingertip centroid this close to the named object: the hand holds it
+REACH_END_M = 0.03  # the reach has arrived once the fingertips are this close to the object
 GRASP_WINDOW_S = 2.0  # a grasp this far outside the span still belongs to it (spans can be off)
-REACH_MIN_M = 0.06  # the reach starts where the fingertips were at least this much farther away
+REACH_MIN_M = 0.02  # the reach: the last onset from which the wrist travels at least this far to the grasp
+STOP_NEAR_GRASP_S = 0.5  # the wrist's stop at the object is this close to the grasp's start
 REACH_MAX_S = 3.0  # a reach is not longer than this
 ONSET_RATIO = 0.5  # a wrist-speed dip below this share of the next peak (within ONSET_PEAK_S) starts a motion
 ONSET_PEAK_S = 0.4
@@ -113,9 +115,12 @@ def _grip_distance(kin: Kinematics, actor: str, obj: str) -> np.ndarray:
         return np.nan_to_num(np.linalg.norm(g - kin.objects[obj], axis=1), nan=np.inf)
 
 
-def _grasps(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> list[tuple[int, int]]:
-    """Runs of frames in which the actor holds `obj`, near the span [t0, t1]."""
-    near = _grip_distance(kin, actor, obj) <= GRASP_M
+def _grasps(
+    kin: Kinematics, actor: str, obj: str, t0: float, t1: float, radius_m: float = 0.0
+) -> list[tuple[int, int]]:
+    """Runs of frames in which the actor's fingertips are within `radius_m` (default GRASP_M) of
+    `obj`, near the span [t0, t1]."""
+    near = _grip_distance(kin, actor, obj) <= (radius_m or GRASP_M)
     return [
         (a, b) for a, b in _runs(near) if kin.t[b] >= t0 - GRASP_WINDOW_S and kin.t[a] <= t1 + GRASP_WINDOW_S
     ]
@@ -130,8 +135,12 @@ def _speed_onsets(kin: Kinematics, actor: str) -> list[int]:
     wn = max(1, int(round(ONSET_PEAK_S / float(np.median(np.diff(t))))))
     out: set[int] = set()
     for h in _hands(actor):
-        s = np.nan_to_num(kin.hands[h].speed) / SPEED_ON_MPS
+        raw = kin.hands[h].speed
+        tracked = np.isfinite(raw)
+        s = np.nan_to_num(raw) / SPEED_ON_MPS
         for i in range(1, len(t) - 1):
+            if not tracked[i - 1 : i + 2].all():
+                continue  # a hand coming back into view is not a motion onset
             if s[i] <= s[i - 1] and s[i] <= s[i + 1]:
                 peak = s[i + 1 : i + 1 + wn].max()
                 if peak >= 1.0 and s[i] < ONSET_RATIO * peak:
@@ -140,10 +149,27 @@ def _speed_onsets(kin: Kinematics, actor: str) -> list[int]:
         for i in range(len(t)):
             if s[i] < EDGE_LEVEL:
                 rest = i
-            if s[i] >= 1.0 and not moving:
+            if s[i] >= 1.0 and not moving and tracked[rest]:
                 out.add(rest)
             moving = s[i] >= OFF_LEVEL
     return sorted(out)
+
+
+def _speed_stops(kin: Kinematics, actor: str) -> list[int]:
+    """Frames where a moving wrist comes to a stop: a speed dip below ONSET_RATIO of the peak
+    just before it (within ONSET_PEAK_S), that peak being a real motion."""
+    t = kin.t
+    if len(t) < 3:
+        return []
+    wn = max(1, int(round(ONSET_PEAK_S / float(np.median(np.diff(t))))))
+    sp = np.mean([np.nan_to_num(kin.hands[h].speed) for h in _hands(actor)], axis=0) / SPEED_ON_MPS
+    out = []
+    for i in range(1, len(t) - 1):
+        if sp[i] <= sp[i - 1] and sp[i] <= sp[i + 1]:
+            peak = sp[max(0, i - wn) : i].max()
+            if peak >= 1.0 and sp[i] < ONSET_RATIO * peak:
+                out.append(i)
+    return out
 
 
 def grasp_evidence(
@@ -161,15 +187,26 @@ def grasp_evidence(
 
 def reach_onset(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> float | None:
     """Start of the reach that ends in the actor's grasp of `obj` nearest the span, or None."""
-    runs = _grasps(kin, actor, obj, t0, t1)
+    runs = _grasps(kin, actor, obj, t0, t1, REACH_END_M)
     if not runs:
         return None
-    a, b = min(runs, key=lambda r: abs(kin.t[r[0]] + kin.t[r[1]] - t0 - t1))
-    d = _grip_distance(kin, actor, obj)
+    a, _ = min(runs, key=lambda r: abs(kin.t[r[0]] + kin.t[r[1]] - t0 - t1))
+    hands = _hands(actor)
+    # The reach ends where the wrist stops at the object (the fingers then close on it): the
+    # stop nearest the grasp's start. An onset after it (the carry) is no reach.
+    stops = _speed_stops(kin, actor)
+    r = min(stops, key=lambda k: abs(kin.t[k] - kin.t[a])) if stops else a
+    if abs(kin.t[r] - kin.t[a]) > STOP_NEAR_GRASP_S:
+        r = a
+
+    def wrist_travel(i: int) -> float:  # mean wrist path of the actor's hands from frame i to r
+        sel = (kin.t >= kin.t[i]) & (kin.t <= kin.t[r])
+        return float(np.mean([kin.travel(kin.hands[h].speed, sel) for h in hands]))
+
     ons = [
         i
         for i in _speed_onsets(kin, actor)
-        if i <= a and kin.t[a] - kin.t[i] <= REACH_MAX_S and d[i] - d[a] >= REACH_MIN_M
+        if i < r and kin.t[r] - kin.t[i] <= REACH_MAX_S and wrist_travel(i) >= REACH_MIN_M
     ]
     return float(kin.t[ons[-1]]) if ons else None
 
