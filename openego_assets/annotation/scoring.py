@@ -52,7 +52,7 @@ GRASP_M = 0.02  # fingertip centroid this close to the named object: the hand ho
 REACH_END_M = 0.03  # the reach has arrived once the fingertips are this close to the object
 GRASP_WINDOW_S = 2.0  # a grasp this far outside the span still belongs to it (spans can be off)
 REACH_MIN_M = 0.02  # the reach: the last onset from which the wrist travels at least this far to the grasp
-STOP_NEAR_GRASP_S = 0.5  # the wrist's stop at the object is this close to the grasp's start
+STOP_NEAR_GRASP_S = 0.15  # the wrist's stop at the object may come this long after the fingertips arrive
 REACH_MAX_S = 3.0  # a reach is not longer than this
 ONSET_RATIO = 0.5  # a wrist-speed dip below this share of the next peak (within ONSET_PEAK_S) starts a motion
 ONSET_PEAK_S = 0.4
@@ -145,13 +145,14 @@ def _speed_onsets(kin: Kinematics, actor: str) -> list[int]:
                 peak = s[i + 1 : i + 1 + wn].max()
                 if peak >= 1.0 and s[i] < ONSET_RATIO * peak:
                     out.add(i)
-        rest, moving = 0, False
+        moving = False
         for i in range(len(t)):
-            if s[i] < EDGE_LEVEL:
-                rest = i
-            if s[i] >= 1.0 and not moving and tracked[rest]:
-                out.add(rest)
-            moving = s[i] >= OFF_LEVEL
+            if s[i] >= 1.0 and not moving:
+                k = i  # the foot of the rise: back while the speed keeps falling, down to rest level
+                while k > 0 and tracked[k - 1] and s[k] >= EDGE_LEVEL and s[k - 1] <= s[k]:
+                    k -= 1
+                out.add(k)
+            moving = s[i] >= OFF_LEVEL if moving else s[i] >= 1.0
     return sorted(out)
 
 
@@ -193,11 +194,14 @@ def reach_onset(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> 
     a, _ = min(runs, key=lambda r: abs(kin.t[r[0]] + kin.t[r[1]] - t0 - t1))
     hands = _hands(actor)
     # The reach ends where the wrist stops at the object (the fingers then close on it): the
-    # stop nearest the grasp's start. An onset after it (the carry) is no reach.
-    stops = _speed_stops(kin, actor)
-    r = min(stops, key=lambda k: abs(kin.t[k] - kin.t[a])) if stops else a
-    if abs(kin.t[r] - kin.t[a]) > STOP_NEAR_GRASP_S:
-        r = a
+    # last stop before the fingertips arrive (within STOP_NEAR_GRASP_S after). An onset after it
+    # (the carry) is no reach.
+    stops = [
+        k
+        for k in _speed_stops(kin, actor)
+        if kin.t[k] <= kin.t[a] + STOP_NEAR_GRASP_S and kin.t[a] - kin.t[k] <= REACH_MAX_S
+    ]
+    r = stops[-1] if stops else a
 
     def wrist_travel(i: int) -> float:  # mean wrist path of the actor's hands from frame i to r
         sel = (kin.t >= kin.t[i]) & (kin.t <= kin.t[r])
