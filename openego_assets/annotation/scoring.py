@@ -257,7 +257,9 @@ def score_primitives(
         onsets = [s for h in acting for s, _ in segs[h]]
         offsets = [e for h in acting for _, e in segs[h]]
         reach = (
-            None if person or actor not in grasped else reach_onset(kin, actor, obj or "", p.t_start, p.t_end)
+            None
+            if person or obj is None or obj not in kin.objects
+            else reach_onset(kin, actor, obj, p.t_start, p.t_end)
         )
         d0 = None if person else (reach - p.t_start if reach is not None else _nearest(onsets, p.t_start))
         d1 = None if person else _nearest(offsets, p.t_end)
