@@ -203,8 +203,11 @@ def reach_onset(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> 
     ]
     r = stops[-1] if stops else a
 
+    # Reaching moves the hand toward a still object; carrying moves both (that is no reach).
+    obj_still = kin.object_speed[obj] < EDGE_LEVEL * SPEED_ON_MPS
+
     def wrist_travel(i: int) -> float:  # mean wrist path of the actor's hands from frame i to r
-        sel = (kin.t >= kin.t[i]) & (kin.t <= kin.t[r])
+        sel = (kin.t >= kin.t[i]) & (kin.t <= kin.t[r]) & obj_still
         return float(np.mean([kin.travel(kin.hands[h].speed, sel) for h in hands]))
 
     ons = [
