@@ -53,7 +53,7 @@ REACH_END_M = 0.03  # the reach has arrived once the fingertips are this close t
 GRASP_WINDOW_S = 1.0  # a grasp this far outside the span still belongs to it (an off span keeps part of its action)
 REACH_MIN_M = 0.02  # the reach: the last onset from which the wrist travels at least this far to the grasp
 STOP_NEAR_GRASP_S = 0.15  # the wrist's stop at the object may come this long after the fingertips arrive
-REACH_MAX_S = 3.0  # a reach is not longer than this
+REACH_MAX_S = 1.5  # a reach is not longer than this
 ONSET_RATIO = 0.5  # a wrist-speed dip below this share of the next peak (within ONSET_PEAK_S) starts a motion
 ONSET_PEAK_S = 0.4
 
