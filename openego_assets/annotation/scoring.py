@@ -50,7 +50,9 @@ MIN_COVERAGE = 0.5  # both_hands: a hand tracked in less of the span than this c
 SNAP_WINDOW_S = 2.0  # refinement moves a boundary at most this far
 GRASP_M = 0.02  # fingertip centroid this close to the named object: the hand holds it
 REACH_END_M = 0.03  # the reach has arrived once the fingertips are this close to the object
-GRASP_WINDOW_S = 1.0  # a grasp this far outside the span still belongs to it (an off span keeps part of its action)
+GRASP_WINDOW_S = (
+    1.0  # a grasp this far outside the span still belongs to it (an off span keeps part of its action)
+)
 REACH_MIN_M = 0.02  # the reach: the last onset from which the wrist travels at least this far to the grasp
 STOP_NEAR_GRASP_S = 0.15  # the wrist's stop at the object may come this long after the fingertips arrive
 REACH_MAX_S = 1.5  # a reach is not longer than this
@@ -252,6 +254,22 @@ def score_primitives(
         single = [a for a in grasped if a != Actor.BOTH_HANDS.value]
         if ok is False and p.actor in single and len(single) == 1:
             ok = True  # the named hand holds the object, the other does not: the span is off, not the actor
+        tracked_obj = not person and obj is not None and obj in kin.objects
+        if ok is False and tracked_obj:
+            # A shifted span can hold the other hand's action: when the named hand reaches for the
+            # named object nearby, judge the actor over the span moved onto that reach.
+            named_reach = reach_onset(kin, str(p.actor), str(obj), p.t_start, p.t_end)
+            other = kinematic_actor(kin, p.t_start, p.t_end)
+            other_reach = reach_onset(kin, other, str(obj), p.t_start, p.t_end)
+            aligned_other = other_reach is not None and abs(other_reach - p.t_start) <= ONSET_DRIFT_MAX_S
+            if (
+                named_reach is not None
+                and abs(named_reach - p.t_start) > ONSET_DRIFT_MAX_S
+                and not aligned_other  # the span starts where the other hand's reach does: wrong actor
+            ):
+                lag = named_reach - p.t_start
+                moved = actor_agreement(kin, p.actor, p.t_start + lag, p.t_end + lag)
+                ok = True if _agrees(p.actor, moved) else ok
         # The hand(s) that act: the named ones unless contradicted, so a wrong actor is judged once.
         actor = str(p.actor)
         if ok is False:
@@ -259,11 +277,7 @@ def score_primitives(
         acting = _hands(actor)
         onsets = [s for h in acting for s, _ in segs[h]]
         offsets = [e for h in acting for _, e in segs[h]]
-        reach = (
-            None
-            if person or obj is None or obj not in kin.objects
-            else reach_onset(kin, actor, obj, p.t_start, p.t_end)
-        )
+        reach = reach_onset(kin, actor, str(obj), p.t_start, p.t_end) if tracked_obj else None
         d0 = None if person else (reach - p.t_start if reach is not None else _nearest(onsets, p.t_start))
         d1 = None if person else _nearest(offsets, p.t_end)
         bounds_ok = None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S
