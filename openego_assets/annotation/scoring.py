@@ -4,25 +4,35 @@ Scores (one `PrimitiveScore` row per primitive):
 - `actor_agreement`: a single hand's share of the two hands' motion in the span (wrist travel
   plus the travel of an object it holds); for `both_hands`, the quieter hand's motion over the
   mean of the two (1 = equal). Null for `person`, or when neither hand moves at all.
-- `onset_drift_s` / `end_drift_s`: from t_start (t_end) to the acting hand's motion onset
-  (offset), signed (positive: the motion starts after the span does). The acting hand is the
-  named one unless the actor check contradicts it (then the kinematic one), so a wrong actor is
-  not also a boundary error. When the primitive names a tracked object that the acting hand
-  grasps near the span, the onset is the start of the reach that ends in that grasp (the last
-  wrist-speed onset before the grasp at which the fingertips were still `REACH_MIN_M` away);
-  otherwise the nearest onset of the hand's activity runs. Null when the actor never moves.
-
-Actor with a named, tracked object: the hand whose fingertips close on it (within `GRASP_M`,
-the midpoint of both hands' fingertips for `both_hands`) within `GRASP_WINDOW_S` of the span
-settles the question when the motion share and the grasp disagree: a named single hand that
-grasps the object while the other does not is right even if the other hand moves more in the
-(perhaps shifted) span; a contradicted actor becomes the single hand that grasps it.
+- `onset_drift_s`: the acting hand's motion onset minus t_start, signed (positive: the motion
+  starts after the span does). The acting hand is the named one unless the actor check
+  contradicts it (then the refined actor), so a wrong actor is not also a boundary error. When
+  the primitive names a tracked object, the onset is the start of the reach toward it
+  (`reach_onset`); otherwise the nearest onset of the hand's activity runs.
+- `end_drift_s`: the nearest offset of the acting hand's activity runs minus t_end (reported
+  only: the hand keeps moving after an action as it returns, so the end is not judged).
 - `coverage`: share of the span's frames in which the actor's wrist is tracked.
+- `actor_ok`: the agreement threshold, corrected by two pieces of evidence when the primitive
+  names a tracked object: (1) a contradicted single hand that holds the object near the span
+  while the other hand does not is right; (2) a contradicted actor whose own reach toward the
+  object starts away from t_start (and the other hand's reach does not start at t_start) is
+  judged over the span moved onto that reach: a shifted span can hold the other hand's action.
+- `boundaries_ok`: |onset_drift_s| <= ONSET_DRIFT_MAX_S.
 
-Refinement (`refine=True`, the default): the actor becomes the one the kinematics say when
-`actor_ok` is false; when `boundaries_ok` is false or the actor changed, each boundary snaps to
-the nearest onset/offset of the (refined) actor's merged segments within `SNAP_WINDOW_S`.
-The primitive's own row is never changed: the refined values sit beside the scores.
+The reach (`reach_onset`): the fingertips' arrival at the object (within `REACH_END_M`, the
+midpoint of both hands' fingertips for `both_hands`) nearest the span; the wrist's last stop
+before it (the hand halts at the object while the fingers close); then the latest wrist-speed
+onset before that stop from which the wrist travels at least `REACH_MIN_M` while the object is
+still (carrying moves the object too, so a carry is no reach), within `REACH_MAX_S`. Onsets are
+the foot of each rise of the speed over its threshold and dips between two motions (a hand
+going straight from one motion into the next stops only for an instant).
+
+Refinement (`refine=True`, the default): the actor becomes the one the evidence says when
+`actor_ok` is false (the single hand holding the object, else the kinematic actor); when
+`boundaries_ok` is false or the actor changed, the start moves to the reach onset (or the
+nearest onset of the merged segments) and the end to the nearest offset of the merged segments,
+each within `SNAP_WINDOW_S`. The primitive's own row is never changed: the refined values sit
+beside the scores.
 """
 
 from __future__ import annotations
@@ -50,13 +60,15 @@ MIN_COVERAGE = 0.5  # both_hands: a hand tracked in less of the span than this c
 SNAP_WINDOW_S = 2.0  # refinement moves a boundary at most this far
 GRASP_M = 0.02  # fingertip centroid this close to the named object: the hand holds it
 REACH_END_M = 0.03  # the reach has arrived once the fingertips are this close to the object
-GRASP_WINDOW_S = (
-    1.0  # a grasp this far outside the span still belongs to it (an off span keeps part of its action)
-)
-REACH_MIN_M = 0.02  # the reach: the last onset from which the wrist travels at least this far to the grasp
+# A grasp this far outside the span still belongs to it (an off span keeps part of its action;
+# farther away it is more likely a neighbouring action on the same object).
+GRASP_WINDOW_S = 1.0
+REACH_MIN_M = 0.02  # wrist travel (object still) from a reach's onset to its stop at the object
 STOP_NEAR_GRASP_S = 0.15  # the wrist's stop at the object may come this long after the fingertips arrive
 REACH_MAX_S = 1.5  # a reach is not longer than this
-ONSET_RATIO = 0.5  # a wrist-speed dip below this share of the next peak (within ONSET_PEAK_S) starts a motion
+# A wrist-speed dip below ONSET_RATIO of the peak within ONSET_PEAK_S after (before) it starts
+# (ends) a motion.
+ONSET_RATIO = 0.5
 ONSET_PEAK_S = 0.4
 
 
@@ -188,36 +200,51 @@ def grasp_evidence(
     return {a: r for a, r in found.items() if r}
 
 
-def reach_onset(kin: Kinematics, actor: str, obj: str, t0: float, t1: float) -> float | None:
-    """Start of the reach that ends in the actor's grasp of `obj` nearest the span, or None."""
+class _Events:
+    """Wrist onsets and stops per actor of one recording, computed once (a recording has many
+    primitives)."""
+
+    def __init__(self, kin: Kinematics) -> None:
+        self.kin = kin
+        self._onsets: dict[str, np.ndarray] = {}
+        self._stops: dict[str, np.ndarray] = {}
+
+    def onsets(self, actor: str) -> np.ndarray:
+        if actor not in self._onsets:
+            self._onsets[actor] = np.asarray(_speed_onsets(self.kin, actor), int)
+        return self._onsets[actor]
+
+    def stops(self, actor: str) -> np.ndarray:
+        if actor not in self._stops:
+            self._stops[actor] = np.asarray(_speed_stops(self.kin, actor), int)
+        return self._stops[actor]
+
+
+def reach_onset(
+    kin: Kinematics, actor: str, obj: str, t0: float, t1: float, events: _Events | None = None
+) -> float | None:
+    """Start of the actor's reach toward `obj` for the span [t0, t1] (see the module doc), or None."""
     runs = _grasps(kin, actor, obj, t0, t1, REACH_END_M)
     if not runs:
         return None
-    a, _ = min(runs, key=lambda r: abs(kin.t[r[0]] + kin.t[r[1]] - t0 - t1))
-    hands = _hands(actor)
+    ev = events or _Events(kin)
+    t = kin.t
+    a, _ = min(runs, key=lambda r: abs(t[r[0]] + t[r[1]] - t0 - t1))
     # The reach ends where the wrist stops at the object (the fingers then close on it): the
     # last stop before the fingertips arrive (within STOP_NEAR_GRASP_S after). An onset after it
     # (the carry) is no reach.
-    stops = [
-        k
-        for k in _speed_stops(kin, actor)
-        if kin.t[k] <= kin.t[a] + STOP_NEAR_GRASP_S and kin.t[a] - kin.t[k] <= REACH_MAX_S
-    ]
-    r = stops[-1] if stops else a
-
+    stops = ev.stops(actor)
+    stops = stops[(t[stops] <= t[a] + STOP_NEAR_GRASP_S) & (t[a] - t[stops] <= REACH_MAX_S)]
+    r = int(stops[-1]) if len(stops) else a
     # Reaching moves the hand toward a still object; carrying moves both (that is no reach).
-    obj_still = kin.object_speed[obj] < EDGE_LEVEL * SPEED_ON_MPS
-
-    def wrist_travel(i: int) -> float:  # mean wrist path of the actor's hands from frame i to r
-        sel = (kin.t >= kin.t[i]) & (kin.t <= kin.t[r]) & obj_still
-        return float(np.mean([kin.travel(kin.hands[h].speed, sel) for h in hands]))
-
-    ons = [
-        i
-        for i in _speed_onsets(kin, actor)
-        if i < r and kin.t[r] - kin.t[i] <= REACH_MAX_S and wrist_travel(i) >= REACH_MIN_M
-    ]
-    return float(kin.t[ons[-1]]) if ons else None
+    still = kin.object_speed[obj] < EDGE_LEVEL * SPEED_ON_MPS
+    dt = np.gradient(t) if len(t) > 1 else np.zeros(len(t))
+    step = np.mean([np.nan_to_num(kin.hands[h].speed) for h in _hands(actor)], axis=0) * dt * still
+    travel = np.concatenate([[0.0], np.cumsum(step)])  # travel[j]: frames before j
+    ons = ev.onsets(actor)
+    ons = ons[(ons < r) & (t[r] - t[ons] <= REACH_MAX_S)]
+    ons = ons[travel[r + 1] - travel[ons] >= REACH_MIN_M]
+    return float(t[ons[-1]]) if len(ons) else None
 
 
 def _coverage(kin: Kinematics, actor: str, t0: float, t1: float) -> float:
@@ -244,6 +271,7 @@ def score_primitives(
     # Snapping: the segmentation's merged segments (a pause inside an action is no new start).
     segs = {h: kin.segments(h, merge_gap_s=0.0) for h in ("left", "right")}
     merged = {h: kin.segments(h) for h in ("left", "right")}
+    events = _Events(kin)
     rows = []
     for p in primitives:
         agreement = actor_agreement(kin, p.actor, p.t_start, p.t_end)
@@ -258,9 +286,13 @@ def score_primitives(
         if ok is False and tracked_obj:
             # A shifted span can hold the other hand's action: when the named hand reaches for the
             # named object nearby, judge the actor over the span moved onto that reach.
-            named_reach = reach_onset(kin, str(p.actor), str(obj), p.t_start, p.t_end)
+            named_reach = reach_onset(kin, str(p.actor), str(obj), p.t_start, p.t_end, events)
             other = kinematic_actor(kin, p.t_start, p.t_end)
-            other_reach = reach_onset(kin, other, str(obj), p.t_start, p.t_end)
+            other_reach = (
+                None
+                if other == Actor.PERSON.value
+                else reach_onset(kin, other, str(obj), p.t_start, p.t_end, events)
+            )
             aligned_other = other_reach is not None and abs(other_reach - p.t_start) <= ONSET_DRIFT_MAX_S
             if (
                 named_reach is not None
@@ -277,24 +309,24 @@ def score_primitives(
         acting = _hands(actor)
         onsets = [s for h in acting for s, _ in segs[h]]
         offsets = [e for h in acting for _, e in segs[h]]
-        reach = reach_onset(kin, actor, str(obj), p.t_start, p.t_end) if tracked_obj else None
+        reach = reach_onset(kin, actor, str(obj), p.t_start, p.t_end, events) if tracked_obj else None
         d0 = None if person else (reach - p.t_start if reach is not None else _nearest(onsets, p.t_start))
         d1 = None if person else _nearest(offsets, p.t_end)
-        bounds_ok = None if d0 is None or d1 is None else abs(d0) <= ONSET_DRIFT_MAX_S
+        bounds_ok = None if d0 is None else abs(d0) <= ONSET_DRIFT_MAX_S
         t0, t1 = p.t_start, p.t_end
         if refine and not person:
             # Only a span the check flags (or whose actor changed) moves: a good one stays put.
             if bounds_ok is False or actor != p.actor:
-                s0 = (
-                    d0
-                    if reach is not None
-                    else _nearest([s for h in acting for s, _ in merged[h]], p.t_start)
-                )
-                s1 = _nearest([e for h in acting for _, e in merged[h]], p.t_end)
-                if s0 is not None and abs(s0) <= SNAP_WINDOW_S:
-                    t0 = p.t_start + s0
-                if s1 is not None and abs(s1) <= SNAP_WINDOW_S:
-                    t1 = p.t_end + s1
+                if reach is not None and d0 is not None and abs(d0) <= SNAP_WINDOW_S:
+                    # The reach says where the action starts: the whole span moves with it.
+                    t0, t1 = p.t_start + d0, p.t_end + d0
+                else:
+                    s0 = _nearest([s for h in acting for s, _ in merged[h]], p.t_start)
+                    s1 = _nearest([e for h in acting for _, e in merged[h]], p.t_end)
+                    if s0 is not None and abs(s0) <= SNAP_WINDOW_S:
+                        t0 = p.t_start + s0
+                    if s1 is not None and abs(s1) <= SNAP_WINDOW_S:
+                        t1 = p.t_end + s1
                 if t1 <= t0:  # the snaps crossed: keep the original span
                     t0, t1 = p.t_start, p.t_end
         else:
