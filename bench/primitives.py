@@ -9,7 +9,9 @@ those without the other kind of error (`*_alone`). The derived annotator's
 segments are compared with the writers' motion-defined truth segments (`motion_segments`, when
 each hand's script moves it): temporal IoU per recording over both hands (target >= 0.7).
 
-    .venv/bin/python bench/primitives.py [--recordings 60] [--seed 0] [--json bench/results/primitives.json]
+    .venv/bin/python bench/primitives.py [--recordings 60] [--seeds 0 1 2] [--json bench/results/primitives.json]
+
+With several seeds the output is {"runs": [one result per seed]} (check a change on more than one draw).
 """
 
 from __future__ import annotations
@@ -132,10 +134,17 @@ def run(num_recordings: int = 60, seed: int = 0) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recordings", type=int, default=60)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=None, help="one seed (default 0)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="several seeds, one result each")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    out = run(args.recordings, args.seed)
+    if args.seeds and args.seed is not None:
+        ap.error("give --seed or --seeds, not both")
+    out: dict = (
+        {"runs": [run(args.recordings, s) for s in args.seeds]}
+        if args.seeds
+        else run(args.recordings, 0 if args.seed is None else args.seed)
+    )
     text = json.dumps(out, indent=2)
     print(text)
     if args.json:

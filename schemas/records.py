@@ -146,11 +146,12 @@ class PrimitiveScore(_Record):
     # Named hand's share of the motion in the span (single hand), or the balance of the two
     # hands (both_hands); null for `person` or when neither hand moves.
     actor_agreement: float | None = None
-    onset_drift_s: float | None = None  # nearest motion onset of the actor minus t_start
-    end_drift_s: float | None = None  # nearest motion offset of the actor minus t_end
+    # The acting hand's motion onset (its reach toward the named object when tracked) minus t_start.
+    onset_drift_s: float | None = None
+    end_drift_s: float | None = None  # nearest motion offset of the acting hand minus t_end (not judged)
     coverage: float = Field(ge=0.0, le=1.0)  # share of the span's frames with the actor's wrist visible
-    actor_ok: bool | None = None  # actor_agreement at or above its threshold
-    boundaries_ok: bool | None = None  # both drifts within their thresholds
+    actor_ok: bool | None = None  # actor_agreement at or above its threshold, or the object evidence says so
+    boundaries_ok: bool | None = None  # |onset_drift_s| within its threshold
     refined: bool = False  # the refinement changed the span or the actor
     t_start_refined: float
     t_end_refined: float

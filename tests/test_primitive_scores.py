@@ -12,9 +12,10 @@ from openego_assets.samples.motion import generate_recording
 from openego_assets.samples.primitive_errors import inject_errors
 
 # Floors below the bench's measured numbers (docs/primitives.md): a regression trips them.
-# This run (18 recordings, seed 1) measures wrong actor 1.0 / 1.0 and shifted 0.6 / 0.9.
+# This run (18 recordings, seed 1) measures wrong actor 1.0 / 1.0 (alone 1.0 / 1.0) and shifted
+# 0.82 / 0.90 (alone 0.90 / 0.90); the floors leave about 0.1 of margin.
 RECALL_FLOOR = {"wrong_actor": 0.9, "shifted": 0.8, "wrong_actor_alone": 0.9, "shifted_alone": 0.8}
-PRECISION_FLOOR = {"wrong_actor": 0.9, "shifted": 0.5, "wrong_actor_alone": 0.9, "shifted_alone": 0.5}
+PRECISION_FLOOR = {"wrong_actor": 0.9, "shifted": 0.7, "wrong_actor_alone": 0.9, "shifted_alone": 0.8}
 IOU_FLOOR = 0.75
 
 
