@@ -10,9 +10,9 @@ import numpy as np
 
 # Per-source check thresholds on the share of scored primitives that pass (docs/primitives.md).
 MIN_ACTOR_OK_SHARE = 0.8  # of the primitives whose actor could be judged
-# Exact sample primitives score 0.43-0.8 here (a scripted return to rest often runs into the
-# next action, and slow reaches start below the onset threshold): the boundary test is weak, so
-# this only catches a source whose spans are mostly off (docs/primitives.md).
+# Exact sample primitives pass the boundary test 98-99% of the time (scoring:v2, bench/primitives.py);
+# the small test warehouses of the sources with their own annotations score from 0.43, and real sources drift more (the
+# paper's "temporal drift"): the warning is for a source whose spans are mostly off.
 MIN_BOUNDARIES_OK_SHARE = 0.3
 MIN_MEAN_COVERAGE = 0.5
 HIST_BINS = {
