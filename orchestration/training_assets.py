@@ -35,7 +35,7 @@ from dagster import (
 from orchestration.resources import OpenEgoResource
 from training.baselines import BASELINE_CONSTANT_POSITION
 from training.config import TrainConfig
-from training.evaluate import format_table
+from training.evaluate import format_groups, format_table, is_overall
 from training.train import latest_model_id, models_dir
 
 UPSTREAM = [AssetKey("hand_frames"), AssetKey("primitives"), AssetKey("splits")]
@@ -46,12 +46,15 @@ GROUP = "training"
 
 
 class PolicyTrainingConfig(Config):
-    """Run settings; anything else of TrainConfig goes in `overrides_json` (a JSON object)."""
+    """Run settings on top of a preset (training.config.PRESETS; unset: the preset's value); anything
+    else of TrainConfig goes in `overrides_json` (a JSON object)."""
 
-    steps: int = 300
-    batch_size: int = 32
+    preset: str = "demo"
+    ablation: str = "none"  # or no-text, no-image, shuffled-text
+    steps: int | None = None
+    batch_size: int | None = None
     device: str = "cpu"
-    text_encoder: str = "minilm"
+    text_encoder: str | None = None
     seed: int = 0
     overrides_json: str = "{}"
     # Train although an ingestion check failed at ERROR severity (the data is known bad).
@@ -84,19 +87,21 @@ def _model_id(instance, data_dir: str, key: AssetKey) -> str:
 def policy_model(
     context: AssetExecutionContext, config: PolicyTrainingConfig, openego: OpenEgoResource
 ) -> MaterializeResult:
+    from training.config import preset_config
     from training.train import train
 
     _refuse_known_bad_data(context, config.ignore_failed_checks)
     fields = json.loads(config.overrides_json or "{}")
     fields.update(
         data_dir=openego.platform_config().data_dir,
+        ablation=config.ablation,
         steps=config.steps,
         batch_size=config.batch_size,
         device=config.device,
         text_encoder=config.text_encoder,
         seed=config.seed,
     )
-    result = train(TrainConfig.model_validate(fields), log=context.log.info)
+    result = train(preset_config(config.preset, **fields), log=context.log.info)
     snap = result.snapshot
     code = json.loads((result.model_dir / "code_version.json").read_text())
     return MaterializeResult(
@@ -151,7 +156,7 @@ def evaluation_metrics(
     model_id = config.model_id or _model_id(context.instance, data_dir, POLICY_MODEL)
     result = evaluate(data_dir, model_id, device=config.device)
     warehouse.refresh_catalog(data_dir)
-    overall = {(r["model_id"], r["horizon"]): r for r in result.rows if r["source"] is None}
+    overall = {(r["model_id"], r["horizon"]): r for r in result.rows if is_overall(r)}
     meta: dict = {
         "model_id": model_id,
         "n_windows": result.n_windows,
@@ -159,7 +164,11 @@ def evaluation_metrics(
         "metrics": MetadataValue.md(format_table(result.rows, markdown=True)),
         "plot": MetadataValue.md(png_markdown(result.plot_path)),
         "plot_path": MetadataValue.path(str(result.plot_path)),
+        "per_source_and_actor_h16": MetadataValue.md(format_groups(result.rows, 16)),
     }
+    if result.trajectory_plot_path is not None:
+        meta["trajectories"] = MetadataValue.md(png_markdown(result.trajectory_plot_path, "trajectories"))
+        meta["trajectories_path"] = MetadataValue.path(str(result.trajectory_plot_path))
     for h in (8, 16):
         for name, label in ((model_id, "policy"), (BASELINE_CONSTANT_POSITION, "constant_position")):
             if (name, h) in overall:
@@ -257,7 +266,7 @@ def policy_beats_constant_position(
 ) -> AssetCheckResult:
     """The paper's sanity bar: lower AED than constant position at horizons 8 and 16 (a warning)."""
     _, model_id, report = _evaluation(context, openego)
-    overall = {(r["model_id"], r["horizon"]): r["aed"] for r in report["rows"] if r["source"] is None}
+    overall = {(r["model_id"], r["horizon"]): r["aed"] for r in report["rows"] if is_overall(r)}
     margins = {
         h: overall[(BASELINE_CONSTANT_POSITION, h)] - overall[(model_id, h)]
         for h in (8, 16)

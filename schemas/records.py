@@ -159,7 +159,8 @@ class QuarantineEntry(_Record):
 
 
 class EvaluationMetricRow(_Record):
-    """A model's held-out error at one horizon (overall, or for one source): `evaluation_metrics`."""
+    """A model's held-out error at one horizon (overall, for one source, or for one primitive actor):
+    `evaluation_metrics`."""
 
     model_id: str
     horizon: Annotated[int, Arrow(pa.int32())]
@@ -167,7 +168,10 @@ class EvaluationMetricRow(_Record):
     fed: float
     dtw: float
     n_windows: int
-    source: str | None = None  # null on overall rows
+    source: str | None = None  # null on overall and per-actor rows
+    # Actor of the primitive behind the window's prompt (left_hand, ..., no_primitive); null on
+    # overall and per-source rows.
+    actor: str | None = None
 
 
 class SourceRoot(_Record):

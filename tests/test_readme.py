@@ -118,9 +118,9 @@ def sh(work: Path, command: str, timeout: float = 180, **env: str) -> subprocess
 
 
 METRICS = [
-    ("policy-demo", 8, 0.021, 0.034, 0.18, 40, None),
-    ("constant_position", 8, 0.025, 0.041, 0.22, 40, None),
-    ("policy-demo", 8, 0.019, 0.030, 0.16, 12, "hocap"),
+    ("policy-demo", 8, 0.021, 0.034, 0.18, 40, None, None),
+    ("constant_position", 8, 0.025, 0.041, 0.22, 40, None, None),
+    ("policy-demo", 8, 0.019, 0.030, 0.16, 12, "hocap", None),
 ]
 
 

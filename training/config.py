@@ -9,6 +9,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from schemas.records import DEFAULT_DATA_DIR
 
 EVAL_HORIZONS: tuple[int, ...] = (8, 16, 32, 64)  # frames at 15 fps, as in the paper
+Ablation = Literal["none", "no-text", "no-image", "shuffled-text"]
+ABLATIONS: tuple[str, ...] = ("no-text", "no-image", "shuffled-text")
 
 
 class TrainConfig(BaseModel):
@@ -31,6 +33,14 @@ class TrainConfig(BaseModel):
         default=3, ge=1, description="states q_{t-h+1..t} fed to the policy (1 = the paper's q_t only)"
     )
     image_size: int = Field(default=64, ge=8, description="square RGB input, pixels")
+    prompt_lookahead_s: float = Field(
+        default=1.0,
+        ge=0,
+        description="between primitives, prompt with the next one if it starts within this (0: the task)",
+    )
+    data_fraction: float = Field(
+        default=1.0, gt=0, le=1, description="train on this fraction of the training windows (seeded)"
+    )
     text_encoder: Literal["minilm", "hash"] = "minilm"
     text_dim: int = Field(default=384, ge=8, description="hash encoder width (MiniLM is 384)")
     # Model
@@ -48,6 +58,23 @@ class TrainConfig(BaseModel):
     use_image: bool = True
     use_language: bool = True
     absolute_state: bool = Field(default=True, description="feed q_t itself, not only its recent motion")
+    ablation: Ablation = Field(
+        default="none",
+        description="no-text / no-image: drop that input; shuffled-text: each window gets another's prompt",
+    )
+    mirror_augment: bool = Field(
+        default=True,
+        description="train on each window's mirror image too: hands swapped, x negated, image flipped, "
+        "left/right swapped in the prompt",
+    )
+    ema_decay: float = Field(
+        default=0.0, ge=0, lt=1, description="keep an exponential moving average of the weights (0: off)"
+    )
+    loss: Literal["normalized", "meters"] = Field(
+        default="normalized",
+        description="normalized: squared error per step and joint over that step's typical motion "
+        "(every future step weighs the same); meters: the paper's masked MSE",
+    )
     # Optimisation
     steps: int = Field(default=300, ge=1)
     batch_size: int = Field(default=32, ge=1)
@@ -68,6 +95,14 @@ class TrainConfig(BaseModel):
     eval_stride: int = Field(default=4, ge=1, description="frames between held-out window starts")
     eval_batch_size: int = Field(default=256, ge=1)
 
+    @property
+    def language_input(self) -> bool:
+        return self.use_language and self.ablation != "no-text"
+
+    @property
+    def image_input(self) -> bool:
+        return self.use_image and self.ablation != "no-image"
+
     @model_validator(mode="after")
     def _consistent(self) -> TrainConfig:
         if self.image_size % self.patch_size:
@@ -79,3 +114,36 @@ class TrainConfig(BaseModel):
         if self.text_encoder == "minilm" and self.text_dim != 384:
             raise ValueError("the MiniLM encoder has text_dim 384")
         return self
+
+
+# Named starting points of a run (`openego train --preset NAME`); explicit options override them.
+PRESETS: dict[str, dict] = {
+    # What `make demo` trains: a few minutes on 2 CPU cores, on the demo's ~60 recordings.
+    "demo": {},
+    # The paper's schedule: batch 896, 15k steps, AdamW + cosine, on a seeded 0.1 % of the training
+    # windows; the 10 % held-out demonstrations are the warehouse's `splits` (heldout_fraction 0.1,
+    # the platform default). A wider model and a 128 px image are our choice, not the paper's.
+    "paper": {
+        "batch_size": 896,
+        "steps": 15000,
+        "lr": 3e-4,
+        "warmup_steps": 500,
+        "weight_decay": 0.05,
+        "data_fraction": 0.001,
+        "image_size": 128,
+        "d_model": 256,
+        "num_layers": 4,
+        "num_heads": 8,
+        "device": "auto",
+        "num_threads": None,
+        "log_every": 250,
+    },
+}
+
+
+def preset_config(name: str, **fields) -> TrainConfig:
+    """TrainConfig of preset `name`, with `fields` (non-None) on top."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    merged = {**PRESETS[name], **{k: v for k, v in fields.items() if v is not None}}
+    return TrainConfig.model_validate(merged)

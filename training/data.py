@@ -157,6 +157,7 @@ class ResampledStore:
     prompt_id: np.ndarray  # (N,) int32 into prompts
     prompts: list[str]
     row_counts: dict[str, int] = field(default_factory=dict)
+    frame_actor: np.ndarray | None = None  # (N,) object: actor of the primitive behind the prompt, or None
     filled: np.ndarray | None = None  # (N, 42, 3) after set_fill
 
     @property
@@ -238,13 +239,25 @@ def gather(store: ResampledStore, starts: np.ndarray, horizon: int, history: int
     )
 
 
-def _prompts_for(times: np.ndarray, primitives: list[dict], task: str | None) -> list[str]:
-    """The label of the primitive active at each time (latest started wins), else the task."""
+def _prompts_for(
+    times: np.ndarray, primitives: list[dict], task: str | None, lookahead_s: float = 0.0
+) -> tuple[list[str], list[str | None]]:
+    """Per time: the label and actor of the primitive active then (latest started wins), else of the
+    next one starting within `lookahead_s` (the instruction about to be carried out), else the task
+    (actor None)."""
     out = np.full(len(times), task or "", dtype=object)
-    for p in sorted(primitives, key=lambda p: p["t_start"]):
+    actor = np.full(len(times), None, dtype=object)
+    ordered = sorted(primitives, key=lambda p: p["t_start"])
+    if lookahead_s > 0:  # latest-starting first, so the soonest upcoming primitive is written last
+        for p in reversed(ordered):
+            soon = (times < p["t_start"]) & (times >= p["t_start"] - lookahead_s)
+            out[soon] = p["label"]
+            actor[soon] = p.get("actor")
+    for p in ordered:
         active = (times >= p["t_start"]) & (times <= p["t_end"])
         out[active] = p["label"]
-    return list(out)
+        actor[active] = p.get("actor")
+    return list(out), list(actor)
 
 
 def load_store(
@@ -257,6 +270,7 @@ def load_store(
     use_video: bool = True,
     cache_dir: str | Path | None = None,
     video_cache: VideoFrameCache | None = None,
+    prompt_lookahead_s: float = 0.0,
 ) -> ResampledStore:
     """Read recordings, hand_frames and primitives from the warehouse and resample them."""
     recs = warehouse.read_table(data_dir, "recordings", sources).to_pylist()
@@ -285,7 +299,7 @@ def load_store(
     for p in prims:
         prims_by_rec.setdefault(p["recording_id"], []).append(p)
 
-    parts: dict[str, list] = {k: [] for k in ("t", "j", "v", "img", "prompt")}
+    parts: dict[str, list] = {k: [] for k in ("t", "j", "v", "img", "prompt", "actor")}
     kept: list[dict] = []
     lens = []
     for rec in sorted(recs, key=lambda r: r["recording_id"]):
@@ -306,7 +320,11 @@ def load_store(
         parts["j"].append(np.nan_to_num(joints, nan=0.0))
         parts["v"].append(vis)
         parts["img"].append(imgs)
-        parts["prompt"] += _prompts_for(times, prims_by_rec.get(rec["recording_id"], []), rec.get("task"))
+        labels, actors = _prompts_for(
+            times, prims_by_rec.get(rec["recording_id"], []), rec.get("task"), prompt_lookahead_s
+        )
+        parts["prompt"] += labels
+        parts["actor"] += actors
         kept.append(rec)
         lens.append(len(times))
     if not kept:
@@ -330,6 +348,7 @@ def load_store(
         prompt_id=np.asarray([lookup[p] for p in parts["prompt"]], np.int32),
         prompts=prompts,
         row_counts=row_counts,
+        frame_actor=np.asarray(parts["actor"], dtype=object),
     )
 
 

@@ -2,7 +2,8 @@
 
 Windows start on held-out recordings (every `eval_stride` frames, with one past frame for the
 constant-velocity baseline); for horizon h only windows with h future frames in the recording
-count. Rows: one per (model, horizon) overall (source null) and per source.
+count. Rows: one per (model, horizon) overall (source and actor null), per source, and per actor of
+the primitive behind the window's prompt (`no_primitive` where the prompt is the task).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from schemas.tables import EVALUATION_METRICS
 from training.baselines import BASELINES, predict_baseline
 from training.data import assign_split, dumps, gather, load_store
 from training.metrics import per_window
-from training.plots import plot_metrics
+from training.plots import plot_metrics, plot_trajectories
 from training.train import encode_prompts, load_policy, models_dir, resolve_device
+
+NO_PRIMITIVE = "no_primitive"  # actor group of windows prompted with the recording's task
 
 
 @dataclass
@@ -33,16 +36,25 @@ class EvalResult:
     plot_path: Path
     heldout_recordings: list[str]
     n_windows: int
+    trajectory_plot_path: Path | None = None
 
 
-def _metric_rows(model_id: str, horizon: int, pred, target, mask, sources: np.ndarray) -> list[dict]:
-    """Overall and per-source rows; per-window values are computed once and averaged per group."""
+def is_overall(row: dict) -> bool:
+    """An overall row: neither a per-source nor a per-actor one."""
+    return row.get("source") is None and row.get("actor") is None
+
+
+def _metric_rows(
+    model_id: str, horizon: int, pred, target, mask, sources: np.ndarray, actors: np.ndarray
+) -> list[dict]:
+    """Overall, per-source and per-actor rows; per-window values are computed once and averaged per group."""
     w = per_window(pred, target, mask)
     counted = ~np.isnan(w["aed"])
     rows = []
-    groups: list[tuple[str | None, np.ndarray]] = [(None, np.ones(len(pred), bool))]
-    groups += [(s, sources == s) for s in sorted(set(sources.tolist()))]
-    for src, sel in groups:
+    groups: list[tuple[str | None, str | None, np.ndarray]] = [(None, None, np.ones(len(pred), bool))]
+    groups += [(s, None, sources == s) for s in sorted(set(sources.tolist()))]
+    groups += [(None, a, actors == a) for a in sorted(set(actors.tolist()))]
+    for src, actor, sel in groups:
 
         def mean(name: str, sel=sel) -> float:
             v = w[name][sel]
@@ -58,6 +70,7 @@ def _metric_rows(model_id: str, horizon: int, pred, target, mask, sources: np.nd
                 "dtw": mean("dtw"),
                 "n_windows": int(counted[sel].sum()),
                 "source": src,
+                "actor": actor,
             }
         )
     return rows
@@ -109,7 +122,8 @@ def evaluate(
         max_gap_s=cfg.max_gap_s,
         image_size=cfg.image_size,
         sources=cfg.sources,
-        use_video=cfg.use_image,
+        use_video=cfg.image_input,
+        prompt_lookahead_s=cfg.prompt_lookahead_s,
     )
     split = assign_split(store, data_dir)
     trained_on = set(snap["train_recordings"])
@@ -131,9 +145,13 @@ def evaluate(
     rec = store.frame_rec[starts]
     remaining = store.rec_start[rec] + store.rec_len[rec] - 1 - starts
     max_h = max(horizons)
+    prompt_ids = store.prompt_id[starts].astype(np.int64)
+    if cfg.ablation == "shuffled-text":  # each window gets another window's prompt (seeded)
+        prompt_ids = prompt_ids[np.random.default_rng(cfg.seed).permutation(len(starts))]
     preds, targets, masks, currents, previous = [], [], [], [], []
     for a in range(0, len(starts), cfg.eval_batch_size):
         batch = gather(store, starts[a : a + cfg.eval_batch_size], max_h, cfg.state_history)
+        batch.prompt_id = prompt_ids[a : a + cfg.eval_batch_size]
         preds.append(predict(model, text_table, batch, dev, max_h, cfg.amp))
         targets.append(batch.target)
         masks.append(batch.target_mask)
@@ -142,15 +160,31 @@ def evaluate(
     pred, target, mask = np.concatenate(preds), np.concatenate(targets), np.concatenate(masks)
     cur, prev = np.concatenate(currents), np.concatenate(previous)
     sources = np.asarray([store.sources[r] for r in rec], dtype=object)
+    frame_actor = store.frame_actor if store.frame_actor is not None else np.full(store.num_frames, None)
+    actors = np.asarray([a or NO_PRIMITIVE for a in frame_actor[starts]], dtype=object)
     rows: list[dict] = []
     for name, p_all in [(model_id, pred)] + [(b, predict_baseline(b, cur, prev, max_h)) for b in BASELINES]:
         for h in horizons:
             sel = remaining >= h
             if sel.any():
-                rows += _metric_rows(name, h, p_all[sel, :h], target[sel, :h], mask[sel, :h], sources[sel])
+                rows += _metric_rows(
+                    name, h, p_all[sel, :h], target[sel, :h], mask[sel, :h], sources[sel], actors[sel]
+                )
     out_dir = models_dir(data_dir) / model_id
     plot_path = plot_metrics(
         rows, out_dir / "metrics.png", title=f"{model_id} on {len(heldout)} held-out recordings"
+    )
+    shown = trajectory_windows(target, mask, cur)
+    trajectory_path = plot_trajectories(
+        pred[shown],
+        target[shown],
+        mask[shown],
+        [
+            f"{store.recording_ids[rec[i]]} t={store.t_s[starts[i]] - store.t_s[store.rec_start[rec[i]]]:.1f}s"
+            for i in shown
+        ],
+        out_dir / "trajectories.png",
+        title=f"{model_id}: predicted (dashed) vs true (solid), {max_h} frames",
     )
     window_recordings = sorted({store.recording_ids[r] for r in np.unique(rec)})
     report = {
@@ -165,7 +199,21 @@ def evaluate(
     atomic_write_text(out_dir / "evaluation.json", dumps(report))
     if write:
         write_metrics(data_dir, rows)
-    return EvalResult(model_id, rows, plot_path, heldout, int(len(starts)))
+    return EvalResult(model_id, rows, plot_path, heldout, int(len(starts)), trajectory_path)
+
+
+def trajectory_windows(
+    target: np.ndarray, mask: np.ndarray, current: np.ndarray, count: int = 4
+) -> np.ndarray:
+    """Indices of `count` held-out windows to plot: among windows whose wrists stay visible, the ones
+    that move most, at most one per eighth of the list (so not all from one recording)."""
+    wrists = [0, 21]
+    seen = mask[:, :, wrists].all(axis=(1, 2))
+    motion = np.where(seen, np.linalg.norm(target[:, -1, wrists] - current[:, wrists], axis=-1).max(-1), -1.0)
+    bins = np.array_split(np.arange(len(target)), max(1, min(8, len(target))))
+    best = [b[np.argmax(motion[b])] for b in bins if len(b)]
+    best = sorted(best, key=lambda i: -motion[i])[:count]
+    return np.asarray(sorted(best), np.int64)
 
 
 def write_metrics(data_dir: str | Path, rows: list[dict]) -> int:
@@ -190,7 +238,7 @@ METRICS_HEADER = ("model", "horizon", "AED (m)", "FED (m)", "DTW (m)", "windows"
 def metrics_table(rows: list[dict]) -> list[tuple[str, ...]]:
     """The overall rows (source null) as formatted cells, by (horizon, model): one table for every view
     (the CLI's text, the Dagster asset's markdown, the demo's rich table). Columns: METRICS_HEADER."""
-    overall = sorted((r for r in rows if r["source"] is None), key=lambda r: (r["horizon"], r["model_id"]))
+    overall = sorted((r for r in rows if is_overall(r)), key=lambda r: (r["horizon"], r["model_id"]))
     return [
         (
             r["model_id"],
@@ -202,6 +250,20 @@ def metrics_table(rows: list[dict]) -> list[tuple[str, ...]]:
         )
         for r in overall
     ]
+
+
+def format_groups(rows: list[dict], horizon: int) -> str:
+    """AED at `horizon` per source and per actor (rows) and model (columns), as a markdown table."""
+    at = [r for r in rows if r["horizon"] == horizon and not is_overall(r)]
+    models = sorted({r["model_id"] for r in at})
+    groups = sorted({("source", r["source"]) if r["source"] else ("actor", r["actor"]) for r in at})
+    aed = {(("source", r["source"]) if r["source"] else ("actor", r["actor"]), r["model_id"]): r for r in at}
+    lines = ["| group | windows | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+    for g in groups:
+        n = max((aed[(g, m)]["n_windows"] for m in models if (g, m) in aed), default=0)
+        cells = [f"{aed[(g, m)]['aed']:.4f}" if (g, m) in aed else "" for m in models]
+        lines.append(f"| {g[0]} {g[1]} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def format_table(rows: list[dict], *, markdown: bool = False) -> str:

@@ -37,18 +37,25 @@ class ViLTPolicy(nn.Module):
     """Tokens: [image patches] [language] [joint state]; state tokens are one per joint (42) or one
     per hand (2), `cfg.state_tokens`. Each state token's output predicts its joints' T future steps."""
 
-    # Buffers (register_buffer in __init__): (1, 1, 42, 3), a scalar, (1, T, 1, 1).
+    # Buffers (register_buffer in __init__): (1, 1, 42, 3), a scalar, (1, T, 42, 1).
     state_mean: torch.Tensor
     state_std: torch.Tensor
-    step_scale: torch.Tensor
+    delta_scale: torch.Tensor
 
-    def __init__(self, cfg: TrainConfig, text_dim: int, state_mean: torch.Tensor, state_std: float):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        text_dim: int,
+        state_mean: torch.Tensor,
+        state_std: float,
+        delta_scale: torch.Tensor | None = None,
+    ):
         super().__init__()
         d = cfg.d_model
         self.horizon = cfg.horizon
         self.history = cfg.state_history
-        self.use_image = cfg.use_image
-        self.use_language = cfg.use_language
+        self.use_image = cfg.image_input
+        self.use_language = cfg.language_input
         self.absolute_state = cfg.absolute_state
         self.modality_dropout = cfg.modality_dropout
         self.per_hand = cfg.state_tokens == "hand"
@@ -56,11 +63,16 @@ class ViLTPolicy(nn.Module):
         self.num_state_tokens = NUM_STATE_JOINTS // self.joints_per_token
         self.register_buffer("state_mean", state_mean.float().reshape(1, 1, NUM_STATE_JOINTS, 3))
         self.register_buffer("state_std", torch.tensor(float(state_std)))
-        # Meters per unit of head output, growing with the step: a near future step moves millimetres,
-        # a far one decimetres, so every output unit learns at a comparable relative rate under Adam.
-        steps = torch.arange(1, self.horizon + 1, dtype=torch.float32)
+        # Meters per unit of head output, per future step and joint: the training side's RMS of
+        # q_{t+k} - q_t (`delta_scale_from`). A near step moves millimetres, a far one centimetres;
+        # so each output unit is ~1 and learns at the same relative rate under Adam. Without data
+        # statistics (a unit test): k * step_scale_m, capped.
+        if delta_scale is None:
+            steps = torch.arange(1, self.horizon + 1, dtype=torch.float32)
+            ramp = (cfg.step_scale_m * steps).clamp_max(cfg.max_step_scale_m)
+            delta_scale = ramp[:, None].expand(self.horizon, NUM_STATE_JOINTS)
         self.register_buffer(
-            "step_scale", (cfg.step_scale_m * steps).clamp_max(cfg.max_step_scale_m).reshape(1, -1, 1, 1)
+            "delta_scale", delta_scale.float().reshape(1, self.horizon, NUM_STATE_JOINTS, 1).clone()
         )
         self.patches = PatchEncoder(cfg.image_size, cfg.patch_size, d)
         self.text_proj = nn.Sequential(nn.Linear(text_dim, d), nn.GELU(), nn.Linear(d, d))
@@ -123,11 +135,32 @@ class ViLTPolicy(nn.Module):
         out = self.head(x[:, -self.num_state_tokens :])  # (B, tokens, joints_per_token * T * 3)
         delta = out.reshape(b, self.num_state_tokens, self.joints_per_token, self.horizon, 3)
         delta = delta.reshape(b, NUM_STATE_JOINTS, self.horizon, 3).transpose(1, 2)
-        return q_t[:, None] + self.step_scale * delta.float()
+        return q_t[:, None] + self.delta_scale * delta.float()
 
 
-def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Sum over visible target joints of |pred - target|^2, divided by their number (the paper's loss)."""
+def masked_mse(
+    pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, scale: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Sum over visible target joints of |pred - target|^2, divided by their number (the paper's loss).
+
+    With `scale` (broadcastable to pred, e.g. the model's (1, T, 42, 1) delta_scale) the error is
+    measured in units of each step's typical motion, so near and far steps weigh the same."""
     m = mask.to(pred.dtype)
-    sq = ((pred - target) ** 2).sum(-1)  # (B, T, J)
+    err = pred - target
+    if scale is not None:
+        err = err / scale
+    sq = (err**2).sum(-1)  # (B, T, J)
     return (sq * m).sum() / m.sum().clamp_min(1.0)
+
+
+def delta_scale_from(target: torch.Tensor, base: torch.Tensor, mask: torch.Tensor, floor_m: float = 1e-3):
+    """(T, 42) RMS over windows of |q_{t+k} - q_t| / sqrt(3) per step and joint, from training windows
+    (target (B, T, 42, 3), base (B, 42, 3), mask (B, T, 42)); a joint never seen takes its step's
+    mean, and everything is at least `floor_m` so a still joint does not blow up the loss."""
+    d2 = ((target - base[:, None]) ** 2).sum(-1) / 3.0  # per axis
+    m = mask.to(d2.dtype)
+    cnt = m.sum(0)
+    rms = torch.sqrt((d2 * m).sum(0) / cnt.clamp_min(1.0))
+    step_mean = (rms * (cnt > 0)).sum(1, keepdim=True) / (cnt > 0).sum(1, keepdim=True).clamp_min(1)
+    rms = torch.where(cnt > 0, rms, step_mean.expand_as(rms))
+    return rms.clamp_min(floor_m)

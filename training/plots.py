@@ -6,6 +6,7 @@ import base64
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 from openego_assets.atomic import atomic_path
 
@@ -41,7 +42,60 @@ def plot_metrics(rows: list[dict], path: str | Path, title: str = "") -> Path:
     return path
 
 
-def png_markdown(path: str | Path) -> str:
+_TRACKED = {"wrist": 0, "thumb tip": 4, "index tip": 8, "little tip": 20}  # MANO-21 indices
+
+
+def plot_trajectories(
+    pred: np.ndarray,
+    target: np.ndarray,
+    mask: np.ndarray,
+    labels: list[str],
+    path: str | Path,
+    title: str = "",
+) -> Path:
+    """Predicted (dashed) vs true (solid) wrist and fingertip paths of a few windows, one panel per
+    window, in the image plane (camera x right, y down; meters). pred/target (N, T, 42, 3), mask
+    (N, T, 42); per window the hand that truly moves more is drawn, invisible true steps are gaps."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = max(1, len(pred))
+    fig, axes = plt.subplots(1, n, figsize=(3.4 * n, 3.4), squeeze=False)
+    for k, ax in enumerate(axes[0]):
+        if k >= len(pred):
+            ax.axis("off")
+            continue
+        travel = [
+            np.nansum(
+                np.where(
+                    mask[k, 1:, h * 21], np.linalg.norm(np.diff(target[k, :, h * 21], axis=0), axis=-1), 0
+                )
+            )
+            for h in (0, 1)
+        ]
+        hand = int(np.argmax(travel))
+        for c, (name, j) in enumerate(_TRACKED.items()):
+            jj = hand * 21 + j
+            true = np.where(mask[k, :, jj, None], target[k, :, jj], np.nan)
+            colour = f"C{c}"
+            ax.plot(true[:, 0], true[:, 1], "-", color=colour, label=name)
+            ax.plot(pred[k, :, jj, 0], pred[k, :, jj, 1], "--", color=colour)
+            ax.plot(pred[k, :1, jj, 0], pred[k, :1, jj, 1], "o", color=colour, ms=3)
+        ax.set_title(f"{labels[k]}\n{'left' if hand == 0 else 'right'} hand", fontsize=7)
+        ax.invert_yaxis()  # camera y points down
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=6)
+    if title:
+        fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
+def png_markdown(path: str | Path, alt: str = "metrics vs horizon") -> str:
     """The PNG inlined as a Markdown image (for Dagster metadata)."""
     data = base64.b64encode(Path(path).read_bytes()).decode()
-    return f"![metrics vs horizon](data:image/png;base64,{data})"
+    return f"![{alt}](data:image/png;base64,{data})"

@@ -8,10 +8,12 @@ train_log.json (loss per step) and prompts.json. On CUDA it autocasts to bfloat1
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
 import os
+import re
 import subprocess
 import time
 import uuid
@@ -25,8 +27,18 @@ import torch
 
 from openego_assets.atomic import atomic_dir, atomic_write_text
 from training.config import TrainConfig
-from training.data import ResampledStore, SplitAssignment, assign_split, dumps, gather, load_store, snapshot
-from training.model import ViLTPolicy, masked_mse
+from training.data import (
+    NUM_STATE_JOINTS,
+    Batch,
+    ResampledStore,
+    SplitAssignment,
+    assign_split,
+    dumps,
+    gather,
+    load_store,
+    snapshot,
+)
+from training.model import ViLTPolicy, delta_scale_from, masked_mse
 from training.text import make_encoder
 
 LATEST = "LATEST"
@@ -93,7 +105,8 @@ def prepare_data(cfg: TrainConfig) -> tuple[ResampledStore, SplitAssignment, np.
         max_gap_s=cfg.max_gap_s,
         image_size=cfg.image_size,
         sources=cfg.sources,
-        use_video=cfg.use_image,
+        use_video=cfg.image_input,
+        prompt_lookahead_s=cfg.prompt_lookahead_s,
     )
     split = assign_split(store, cfg.data_dir)
     if len(split.train) == 0:
@@ -101,6 +114,61 @@ def prepare_data(cfg: TrainConfig) -> tuple[ResampledStore, SplitAssignment, np.
     fill = store.fill_value(split.train)
     store.set_fill(fill)
     return store, split, fill
+
+
+_SIDE = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+_HAND_SWAP = np.r_[NUM_STATE_JOINTS // 2 : NUM_STATE_JOINTS, 0 : NUM_STATE_JOINTS // 2]
+
+
+def mirror_text(text: str) -> str:
+    """The prompt of the mirrored scene: left and right swapped, case kept."""
+
+    def swap(m: re.Match) -> str:
+        word = m.group(0)
+        other = "right" if word.lower() == "left" else "left"
+        return other.capitalize() if word[0].isupper() else other
+
+    return _SIDE.sub(swap, text)
+
+
+def with_mirrored_prompts(prompts: list[str]) -> tuple[list[str], np.ndarray]:
+    """`prompts` plus the mirror images not among them (appended, so indices into `prompts` stay), and
+    for each entry the index of its mirror image."""
+    table = list(prompts)
+    index = {p: i for i, p in enumerate(table)}
+    for p in prompts:
+        m = mirror_text(p)
+        if m not in index:
+            index[m] = len(table)
+            table.append(m)
+    return table, np.asarray([index[mirror_text(p)] for p in table], np.int64)
+
+
+def mirror_batch(batch: Batch, flip: np.ndarray, mirror_of: np.ndarray) -> Batch:
+    """The windows where `flip` (B,) is true as their mirror image: left and right hands swapped,
+    camera x negated, the image flipped left-right, the prompt's left/right swapped. The sample
+    scenes are left/right symmetric, so this doubles the training data without inventing motion."""
+    if not flip.any():
+        return batch
+
+    def hands(a: np.ndarray, axis: int, xyz: bool) -> np.ndarray:
+        out = np.take(a, _HAND_SWAP, axis=axis)
+        if xyz:
+            out = out * np.array([-1.0, 1.0, 1.0], out.dtype)
+        shape = (-1,) + (1,) * (a.ndim - 1)
+        return np.where(flip.reshape(shape), out, a)
+
+    return Batch(
+        image=np.where(flip[:, None, None, None], batch.image[..., ::-1], batch.image),
+        prompt_id=np.where(flip, mirror_of[batch.prompt_id], batch.prompt_id),
+        state=hands(batch.state, 2, True),
+        state_visible=hands(batch.state_visible, 1, False),
+        base=hands(batch.base, 1, True),
+        previous=hands(batch.previous, 1, True),
+        target=hands(batch.target, 2, True),
+        target_mask=hands(batch.target_mask, 2, False),
+        recording=batch.recording,
+    )
 
 
 def encode_prompts(cfg: TrainConfig, prompts: list[str]) -> np.ndarray:
@@ -116,7 +184,29 @@ def _distributed() -> tuple[int, int, int]:
 def _make_model_id(cfg: TrainConfig, split_hash: str) -> str:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     digest = hashlib.sha256(f"{cfg.model_dump_json()}|{split_hash}|{uuid.uuid4()}".encode()).hexdigest()[:8]
-    return f"vilt-{stamp}-{digest}"
+    suffix = "" if cfg.ablation == "none" else f"-{cfg.ablation}"  # e.g. vilt-...-no-text
+    return f"vilt-{stamp}-{digest}{suffix}"
+
+
+def training_windows(store: ResampledStore, split: SplitAssignment, cfg: TrainConfig) -> np.ndarray:
+    """Start frames of the training windows; `data_fraction` < 1 keeps a seeded subset (the paper's
+    0.1 %), at least one window."""
+    starts = store.window_starts(split.train, min_future=1)
+    if cfg.data_fraction < 1 and len(starts):
+        keep = max(1, int(round(cfg.data_fraction * len(starts))))
+        pick = np.random.default_rng(cfg.seed + 7).choice(len(starts), keep, replace=False)
+        starts = starts[np.sort(pick)]
+    return starts
+
+
+def output_scale(store: ResampledStore, starts: np.ndarray, cfg: TrainConfig, max_windows: int = 20000):
+    """(T, 42) per-step, per-joint typical motion of the training windows (ViLTPolicy.delta_scale)."""
+    if len(starts) > max_windows:
+        starts = np.sort(np.random.default_rng(cfg.seed + 11).choice(starts, max_windows, replace=False))
+    b = gather(store, starts, cfg.horizon, cfg.state_history)
+    return delta_scale_from(
+        torch.from_numpy(b.target), torch.from_numpy(b.base), torch.from_numpy(b.target_mask)
+    )
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -131,13 +221,15 @@ def train_step(
     *,
     grad_clip: float,
     use_amp: bool,
+    loss_scale: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """One optimizer step on a batch already on the device (bfloat16 autocast when `use_amp`);
-    returns the loss. `train` runs exactly this; bench/train.py times it."""
+    returns the loss (per step and joint over `loss_scale` when given). `train` runs exactly this;
+    bench/train.py times it."""
     device_type = b["state"].device.type
     with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=use_amp):
         pred = net(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
-    loss = masked_mse(pred.float(), b["target"], b["target_mask"])
+    loss = masked_mse(pred.float(), b["target"], b["target_mask"], loss_scale)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
@@ -166,8 +258,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     rng = np.random.default_rng(cfg.seed + 1000 * rank)
 
     store, split, fill = prepare_data(cfg)
-    text_table = torch.from_numpy(encode_prompts(cfg, store.prompts)).to(device)
-    starts = store.window_starts(split.train, min_future=1)
+    prompt_table, mirror_of = with_mirrored_prompts(store.prompts)
+    text_table = torch.from_numpy(encode_prompts(cfg, prompt_table)).to(device)
+    starts = training_windows(store, split, cfg)
     if len(starts) == 0:
         raise ValueError(f"{cfg.data_dir}: the training recordings have no window with a future frame")
     train_vis = store.visible[np.isin(store.frame_rec, split.train)]
@@ -178,7 +271,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
         f"{len(store.prompts)} prompts, device {device}"
     )
 
-    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(fill), state_std).to(device)
+    scale = output_scale(store, starts, cfg)
+    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(fill), state_std, scale).to(device)
+    loss_scale = model.delta_scale if cfg.loss == "normalized" else None
+    # Weights saved: an exponential moving average of the trained ones (when ema_decay > 0).
+    ema = copy.deepcopy(model).eval() if cfg.ema_decay > 0 else None
     net: torch.nn.Module = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -191,9 +288,19 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     model.train()
     for step in range(cfg.steps):
         batch = gather(store, rng.choice(starts, cfg.batch_size), cfg.horizon, cfg.state_history)
+        if cfg.ablation == "shuffled-text":  # each window gets the prompt of another, random window
+            batch.prompt_id = store.prompt_id[rng.choice(starts, cfg.batch_size)].astype(np.int64)
+        if cfg.mirror_augment:
+            batch = mirror_batch(batch, rng.random(cfg.batch_size) < 0.5, mirror_of)
         b = batch.to_torch(device, non_blocking=device.type == "cuda")
-        loss = train_step(net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp)
+        loss = train_step(
+            net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp, loss_scale=loss_scale
+        )
         sched.step()
+        if ema is not None:
+            with torch.no_grad():
+                for p_ema, p in zip(ema.parameters(), model.parameters(), strict=True):
+                    p_ema.lerp_(p, 1.0 - cfg.ema_decay)
         losses.append(float(loss.detach()))
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             log(f"step {step:5d}  loss {losses[-1]:.6f}  lr {sched.get_last_lr()[0]:.2e}")
@@ -202,7 +309,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     model_id = _make_model_id(cfg, split.hash)
     out = models_dir(cfg.data_dir) / model_id
     if rank == 0:
-        save_artifact(out, model, cfg, snap, store.prompts, losses, time.perf_counter() - start)
+        kept = ema if ema is not None else model
+        save_artifact(out, kept, cfg, snap, store.prompts, losses, time.perf_counter() - start)
     if world > 1:
         import torch.distributed as dist
 
@@ -250,7 +358,9 @@ def load_policy(data_dir: str | Path, model_id: str | None = None, device: str =
     cfg = TrainConfig.model_validate_json((d / "config.json").read_text())
     state = torch.load(d / "weights.pt", map_location="cpu", weights_only=True)
     text_dim = state["text_proj.0.weight"].shape[1]
-    model = ViLTPolicy(cfg, text_dim, state["state_mean"].reshape(-1, 3), float(state["state_std"]))
+    model = ViLTPolicy(
+        cfg, text_dim, state["state_mean"].reshape(-1, 3), float(state["state_std"]), state["delta_scale"]
+    )
     model.load_state_dict(state)
     model.to(resolve_device(device)).eval()
     return model, cfg, json.loads((d / "data_snapshot.json").read_text())

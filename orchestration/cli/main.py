@@ -472,7 +472,7 @@ def _print_metrics(data_dir: Path) -> None:
     try:
         rows = con.execute(
             "SELECT model_id, horizon, aed, fed, dtw, n_windows, source FROM evaluation_metrics "
-            "WHERE source IS NULL ORDER BY horizon, model_id"
+            "WHERE source IS NULL AND actor IS NULL ORDER BY horizon, model_id"
         ).fetchall()
     finally:
         con.close()

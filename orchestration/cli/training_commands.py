@@ -21,7 +21,11 @@ def register(app: typer.Typer) -> None:
     @app.command("train")
     def train_cmd(
         data_dir: str = typer.Option(None, "--data-dir", help="warehouse folder (default: platform config)"),
-        device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N or auto"),
+        preset: str = typer.Option(None, "--preset", help="demo (the default settings) or paper"),
+        ablation: str = typer.Option(
+            None, "--ablation", help="no-text, no-image or shuffled-text (model id gets that suffix)"
+        ),
+        device: str = typer.Option(None, "--device", help="cpu (default), cuda, cuda:N or auto"),
         steps: int = typer.Option(None, "--steps", help="optimizer steps"),
         batch_size: int = typer.Option(None, "--batch-size"),
         text_encoder: str = typer.Option(None, "--text-encoder", help="minilm (default) or hash"),
@@ -30,24 +34,29 @@ def register(app: typer.Typer) -> None:
         evaluate_after: bool = typer.Option(True, "--evaluate/--no-evaluate", help="evaluate when done"),
     ) -> None:
         """Train the language-conditioned policy on the warehouse; writes <data-dir>/models/<model_id>/."""
-        from training.config import TrainConfig
+        from training.config import ABLATIONS, PRESETS, preset_config
         from training.train import train
 
+        if preset is not None and preset not in PRESETS:
+            raise typer.BadParameter(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
+        if ablation is not None and ablation not in ABLATIONS:
+            raise typer.BadParameter(f"unknown ablation {ablation!r}; expected one of {list(ABLATIONS)}")
         fields = json.loads(config.read_text()) if config else {}
         given = {
             "data_dir": _data_dir(data_dir),
             "device": device,
+            "ablation": ablation,
             "steps": steps,
             "batch_size": batch_size,
             "text_encoder": text_encoder,
             "seed": seed,
         }
         fields.update({k: v for k, v in given.items() if v is not None})
-        cfg = TrainConfig.model_validate(fields)
+        cfg = preset_config(preset or "demo", **fields)
         result = train(cfg, log=typer.echo)
         typer.echo(f"model_id {result.model_id}  final loss {result.losses[-1]:.6f}  {result.seconds:.1f} s")
         if evaluate_after:
-            _evaluate(cfg.data_dir, result.model_id, device, None)
+            _evaluate(cfg.data_dir, result.model_id, cfg.device, None)
 
     @app.command("evaluate")
     def evaluate_cmd(
