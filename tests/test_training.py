@@ -310,7 +310,8 @@ def test_evaluate_writes_metric_rows_plot_and_keeps_other_models(trained, wh: Pa
     con = warehouse.connect(wh)
     try:
         got = con.execute(
-            "SELECT model_id, horizon, source, aed, fed, dtw, n_windows FROM evaluation_metrics ORDER BY ALL"
+            "SELECT model_id, horizon, source, aed, fed, dtw, n_windows, actor FROM evaluation_metrics "
+            "ORDER BY ALL"
         ).fetchall()
     finally:
         con.close()
@@ -323,9 +324,13 @@ def test_evaluate_writes_metric_rows_plot_and_keeps_other_models(trained, wh: Pa
     }
     mine = [r for r in got if r[0] != "older-model"]
     held_sources = {s for s in (r[2] for r in mine) if s is not None}
-    assert len(mine) == 3 * 2 * (1 + len(held_sources))  # models x horizons x (overall + per source)
+    actors = {a for a in (r[7] for r in mine) if a is not None}
+    assert actors  # per-actor rows too
+    # models x horizons x (overall + per source + per actor)
+    assert len(mine) == 3 * 2 * (1 + len(held_sources) + len(actors))
     assert all(np.isfinite(r[3:6]).all() and r[6] > 0 for r in mine)
-    overall = {(r[0], r[1]): r for r in mine if r[2] is None}
+    assert not [r for r in mine if r[2] is not None and r[7] is not None]
+    overall = {(r[0], r[1]): r for r in mine if r[2] is None and r[7] is None}
     per_source = [r for r in mine if r[2] is not None and r[1] == 8 and r[0] == trained.model_id]
     assert sum(r[6] for r in per_source) == overall[(trained.model_id, 8)][6]
     assert overall[(trained.model_id, 8)][6] >= overall[(trained.model_id, 16)][6]  # longer needs more future

@@ -104,6 +104,9 @@ def test_materialize_trains_evaluates_and_the_checks_pass(materialized) -> None:
     assert eval_meta["model_id"].value == model_id
     assert eval_meta["plot"].value.startswith("![metrics vs horizon](data:image/png;base64,")
     assert Path(eval_meta["plot_path"].value).exists()
+    assert eval_meta["trajectories"].value.startswith("![trajectories](data:image/png;base64,")
+    assert Path(eval_meta["trajectories_path"].value).name == "trajectories.png"
+    assert "| actor " in eval_meta["per_source_and_actor_h16"].value
     checks = {e.check_name: e for e in result.get_asset_check_evaluations()}
     assert set(checks) == {
         "loss_finite_and_decreasing", "metrics_finite", "heldout_windows_held_out", "policy_beats_constant_position"

@@ -107,7 +107,7 @@ def test_training_is_deterministic_for_a_seed(wh: Path) -> None:
     from training.evaluate import evaluate
     from training.train import train
 
-    cfg = TrainConfig(data_dir=str(wh), steps=6, seed=3, ema_decay=0.5, **TINY)
+    cfg = TrainConfig(data_dir=str(wh), steps=6, seed=3, ema_decay=0.5, **{**TINY, "mirror_augment": True})
     runs = [train(cfg) for _ in range(2)]
     assert runs[0].losses == runs[1].losses
     w = [torch.load(r.model_dir / "weights.pt", weights_only=True) for r in runs]

@@ -30,7 +30,7 @@ class TrainConfig(BaseModel):
         default=16, ge=1, description="predicted future steps q_{t+1..t+T}; longer ones are rolled out"
     )
     state_history: int = Field(
-        default=3, ge=1, description="states q_{t-h+1..t} fed to the policy (1 = the paper's q_t only)"
+        default=8, ge=1, description="states q_{t-h+1..t} fed to the policy (1 = the paper's q_t only)"
     )
     image_size: int = Field(default=64, ge=8, description="square RGB input, pixels")
     prompt_lookahead_s: float = Field(
@@ -70,13 +70,13 @@ class TrainConfig(BaseModel):
     ema_decay: float = Field(
         default=0.0, ge=0, lt=1, description="keep an exponential moving average of the weights (0: off)"
     )
-    loss: Literal["normalized", "meters"] = Field(
-        default="normalized",
-        description="normalized: squared error per step and joint over that step's typical motion "
-        "(every future step weighs the same); meters: the paper's masked MSE",
+    loss: Literal["distance", "normalized", "meters"] = Field(
+        default="distance",
+        description="distance: Euclidean error (what AED measures) per step and joint over that "
+        "step's typical motion; normalized: the squared error so scaled; meters: the paper's masked MSE",
     )
     # Optimisation
-    steps: int = Field(default=300, ge=1)
+    steps: int = Field(default=1000, ge=1)
     batch_size: int = Field(default=32, ge=1)
     lr: float = Field(default=1e-3, gt=0)
     weight_decay: float = Field(default=0.01, ge=0)

@@ -138,6 +138,20 @@ class ViLTPolicy(nn.Module):
         return q_t[:, None] + self.delta_scale * delta.float()
 
 
+def masked_distance(
+    pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, scale: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean over visible target joints of |pred - target| (not squared: what AED measures), each step
+    and joint over `scale` when given. Its optimum is the median future, not the mean: where a hand
+    may stay still or start moving, it does not hedge halfway as the squared error does."""
+    m = mask.to(pred.dtype)
+    err = pred - target
+    if scale is not None:
+        err = err / scale
+    dist = torch.sqrt((err**2).sum(-1) + 1e-8)  # (B, T, J); eps keeps the gradient finite at 0
+    return (dist * m).sum() / m.sum().clamp_min(1.0)
+
+
 def masked_mse(
     pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, scale: torch.Tensor | None = None
 ) -> torch.Tensor:

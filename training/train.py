@@ -38,7 +38,7 @@ from training.data import (
     load_store,
     snapshot,
 )
-from training.model import ViLTPolicy, delta_scale_from, masked_mse
+from training.model import ViLTPolicy, delta_scale_from, masked_distance, masked_mse
 from training.text import make_encoder
 
 LATEST = "LATEST"
@@ -222,14 +222,19 @@ def train_step(
     grad_clip: float,
     use_amp: bool,
     loss_scale: torch.Tensor | None = None,
+    loss_kind: str = "mse",
 ) -> torch.Tensor:
     """One optimizer step on a batch already on the device (bfloat16 autocast when `use_amp`);
-    returns the loss (per step and joint over `loss_scale` when given). `train` runs exactly this;
+    returns the loss: masked MSE, or with loss_kind "distance" the masked Euclidean error (per step
+    and joint over `loss_scale` when given). `train` runs exactly this;
     bench/train.py times it."""
     device_type = b["state"].device.type
     with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=use_amp):
         pred = net(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
-    loss = masked_mse(pred.float(), b["target"], b["target_mask"], loss_scale)
+    if loss_kind == "distance":
+        loss = masked_distance(pred.float(), b["target"], b["target_mask"], loss_scale)
+    else:
+        loss = masked_mse(pred.float(), b["target"], b["target_mask"], loss_scale)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
@@ -241,6 +246,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     """Train one policy per `cfg` and write its artifact; returns where it went and the loss curve."""
     log = log or (lambda _msg: None)
     start = time.perf_counter()
+    cpu_start = time.process_time()  # CPU seconds: a budget that a shared machine's load does not skew
     world, rank, local_rank = _distributed()
     if world > 1:
         import torch.distributed as dist
@@ -273,7 +279,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
 
     scale = output_scale(store, starts, cfg)
     model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(fill), state_std, scale).to(device)
-    loss_scale = model.delta_scale if cfg.loss == "normalized" else None
+    loss_scale = model.delta_scale if cfg.loss != "meters" else None
+    loss_kind = "distance" if cfg.loss == "distance" else "mse"
     # Weights saved: an exponential moving average of the trained ones (when ema_decay > 0).
     ema = copy.deepcopy(model).eval() if cfg.ema_decay > 0 else None
     net: torch.nn.Module = model
@@ -294,7 +301,14 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
             batch = mirror_batch(batch, rng.random(cfg.batch_size) < 0.5, mirror_of)
         b = batch.to_torch(device, non_blocking=device.type == "cuda")
         loss = train_step(
-            net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp, loss_scale=loss_scale
+            net,
+            opt,
+            b,
+            text_table,
+            grad_clip=cfg.grad_clip,
+            use_amp=use_amp,
+            loss_scale=loss_scale,
+            loss_kind=loss_kind,
         )
         sched.step()
         if ema is not None:
@@ -310,7 +324,16 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     out = models_dir(cfg.data_dir) / model_id
     if rank == 0:
         kept = ema if ema is not None else model
-        save_artifact(out, kept, cfg, snap, store.prompts, losses, time.perf_counter() - start)
+        save_artifact(
+            out,
+            kept,
+            cfg,
+            snap,
+            store.prompts,
+            losses,
+            time.perf_counter() - start,
+            cpu_seconds=time.process_time() - cpu_start,
+        )
     if world > 1:
         import torch.distributed as dist
 
@@ -328,6 +351,7 @@ def save_artifact(
     prompts: list[str],
     losses: list[float],
     seconds: float,
+    cpu_seconds: float | None = None,
 ) -> None:
     """Write everything into a temp folder, rename it to models/<model_id>, then point LATEST at it."""
     with atomic_dir(out) as tmp:
@@ -337,7 +361,14 @@ def save_artifact(
         (tmp / "code_version.json").write_text(dumps(code_version()))
         (tmp / "prompts.json").write_text(json.dumps(prompts, indent=0))
         (tmp / "train_log.json").write_text(
-            dumps({"losses": losses, "seconds": seconds, "finished_at": datetime.now(UTC).isoformat()})
+            dumps(
+                {
+                    "losses": losses,
+                    "seconds": seconds,
+                    "cpu_seconds": cpu_seconds,
+                    "finished_at": datetime.now(UTC).isoformat(),
+                }
+            )
         )
     atomic_write_text(out.parent / LATEST, out.name + "\n")
 
