@@ -34,7 +34,6 @@ from dagster import (
 
 from orchestration.resources import OpenEgoResource
 from training.baselines import BASELINE_CONSTANT_POSITION
-from training.config import TrainConfig
 from training.evaluate import format_groups, format_table, is_overall
 from training.train import latest_model_id, models_dir
 
