@@ -9,6 +9,7 @@ share of every global batch and only rank 0 writes (training/distributed.py; doc
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -25,10 +26,15 @@ import torch
 
 from openego_assets.atomic import atomic_dir, atomic_write_text
 from training import distributed
+from training.augment import BatchAugment, with_mirrored_prompts
+from training.augment import mirror_batch as mirror_batch  # re-exported: tests and bench use these names
+from training.augment import mirror_text as mirror_text
 from training.config import TrainConfig
 from training.data import ResampledStore, SplitAssignment, assign_split, dumps, load_store
 from training.loaders import MemoryLoader, TrainData
-from training.model import ViLTPolicy, masked_mse
+from training.loaders import output_scale as output_scale
+from training.loaders import training_windows as training_windows
+from training.model import ViLTPolicy, masked_distance, masked_mse
 from training.stream import StreamLoader
 from training.text import make_encoder
 
@@ -96,7 +102,8 @@ def prepare_data(cfg: TrainConfig) -> tuple[ResampledStore, SplitAssignment, np.
         max_gap_s=cfg.max_gap_s,
         image_size=cfg.image_size,
         sources=cfg.sources,
-        use_video=cfg.use_image,
+        use_video=cfg.image_input,
+        prompt_lookahead_s=cfg.prompt_lookahead_s,
     )
     split = assign_split(store, cfg.data_dir)
     if len(split.train) == 0:
@@ -114,7 +121,8 @@ def encode_prompts(cfg: TrainConfig, prompts: list[str]) -> np.ndarray:
 def _make_model_id(cfg: TrainConfig, split_hash: str) -> str:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     digest = hashlib.sha256(f"{cfg.model_dump_json()}|{split_hash}|{uuid.uuid4()}".encode()).hexdigest()[:8]
-    return f"vilt-{stamp}-{digest}"
+    suffix = "" if cfg.ablation == "none" else f"-{cfg.ablation}"  # e.g. vilt-...-no-text
+    return f"vilt-{stamp}-{digest}{suffix}"
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -130,14 +138,22 @@ def train_step(
     grad_clip: float,
     use_amp: bool,
     loss_weight: float = 1.0,
+    loss_scale: torch.Tensor | None = None,
+    loss_kind: str = "mse",
 ) -> torch.Tensor:
     """One optimizer step on a batch already on the device (bfloat16 autocast when `use_amp`);
-    returns the loss. `train` runs exactly this; bench/train.py times it. `loss_weight` scales the
-    gradient (this rank's share of the global batch's visible joints, distributed.loss_weight)."""
+    returns the loss: masked MSE, or with loss_kind "distance" the masked Euclidean error (per step
+    and joint over `loss_scale` when given). `train` runs exactly this; bench/train.py times it.
+    `loss_weight` scales the gradient (this rank's share of the global batch's visible target
+    joints, distributed.loss_weight: both losses are a sum over visible joints over their number,
+    so the ranks' weighted mean is the combined batch's loss)."""
     device_type = b["state"].device.type
     with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=use_amp):
         pred = net(b["image"], text_table[b["prompt_id"]], b["state"], b["state_visible"])
-    loss = masked_mse(pred.float(), b["target"], b["target_mask"])
+    if loss_kind == "distance":
+        loss = masked_distance(pred.float(), b["target"], b["target_mask"], loss_scale)
+    else:
+        loss = masked_mse(pred.float(), b["target"], b["target_mask"], loss_scale)
     opt.zero_grad(set_to_none=True)
     (loss * loss_weight if loss_weight != 1.0 else loss).backward()
     torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
@@ -149,6 +165,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     """Train one policy per `cfg` and write its artifact; returns where it went and the loss curve."""
     log = log or (lambda _msg: None)
     start = time.perf_counter()
+    cpu_start = time.process_time()  # CPU seconds: a budget that a shared machine's load does not skew
     # --- distributed: process group from the torchrun environment (training/distributed.py) ---
     env = distributed.env_from_os()
     device = distributed.init(env, cfg.device) or resolve_device(cfg.device)
@@ -163,10 +180,20 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     else:
         data = MemoryLoader(*prepare_data(cfg), cfg, env)
     window_log = distributed.WindowLog(env, cfg.debug_windows_dir)
-    text_table = torch.from_numpy(encode_prompts(cfg, data.prompts)).to(device)
+    # The vocabulary plus its mirror images (appended: the loaders' prompt ids stay valid).
+    prompt_table, mirror_of = with_mirrored_prompts(data.prompts)
+    augment = BatchAugment(cfg, env, data.prompt_windows, mirror_of)
+    text_table = torch.from_numpy(encode_prompts(cfg, prompt_table)).to(device)
     log(f"{data.describe()}, device {device}, rank {env.rank} of {env.world}")
 
-    model = ViLTPolicy(cfg, text_table.shape[1], torch.from_numpy(data.fill), data.state_std).to(device)
+    model = ViLTPolicy(
+        cfg, text_table.shape[1], torch.from_numpy(data.fill), data.state_std, data.delta_scale
+    ).to(device)
+    loss_scale = model.delta_scale if cfg.loss != "meters" else None
+    loss_kind = "distance" if cfg.loss == "distance" else "mse"
+    # Weights saved: an exponential moving average of the trained ones (when ema_decay > 0). DDP
+    # keeps every rank's parameters equal, so every rank's average is the same.
+    ema = copy.deepcopy(model).eval() if cfg.ema_decay > 0 else None
     net = distributed.wrap_model(model, env, device)
     opt = make_optimizer(model, cfg)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps))
@@ -176,12 +203,25 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     for step in range(cfg.steps):
         batch, window_ids, window_starts = data.next_batch()
         window_log.add(window_ids, window_starts)
+        batch = augment(batch, step)  # shuffled-text prompts, mirror images (training/augment.py)
         b = batch.to_torch(device, non_blocking=device.type == "cuda")
         weight = distributed.loss_weight(b["target_mask"], env)  # 1.0 in one process
         loss = train_step(
-            net, opt, b, text_table, grad_clip=cfg.grad_clip, use_amp=use_amp, loss_weight=weight
+            net,
+            opt,
+            b,
+            text_table,
+            grad_clip=cfg.grad_clip,
+            use_amp=use_amp,
+            loss_weight=weight,
+            loss_scale=loss_scale,
+            loss_kind=loss_kind,
         )
         sched.step()
+        if ema is not None:
+            with torch.no_grad():
+                for p_ema, p in zip(ema.parameters(), model.parameters(), strict=True):
+                    p_ema.lerp_(p, 1.0 - cfg.ema_decay)
         losses.append(distributed.global_loss(loss, weight, env))
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             log(f"step {step:5d}  loss {losses[-1]:.6f}  lr {sched.get_last_lr()[0]:.2e}")
@@ -192,7 +232,16 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> TrainRe
     out = models_dir(cfg.data_dir) / model_id
     window_log.write()
     if env.is_main:
-        save_artifact(out, model, cfg, snap, data.prompts, losses, time.perf_counter() - start)
+        save_artifact(
+            out,
+            ema if ema is not None else model,
+            cfg,
+            snap,
+            data.prompts,
+            losses,
+            time.perf_counter() - start,
+            cpu_seconds=time.process_time() - cpu_start,
+        )
     distributed.teardown(env)
     log(f"wrote {out}")
     return TrainResult(model_id, out, losses, time.perf_counter() - start, snap)
@@ -206,6 +255,7 @@ def save_artifact(
     prompts: list[str],
     losses: list[float],
     seconds: float,
+    cpu_seconds: float | None = None,
 ) -> None:
     """Write everything into a temp folder, rename it to models/<model_id>, then point LATEST at it."""
     with atomic_dir(out) as tmp:
@@ -215,7 +265,14 @@ def save_artifact(
         (tmp / "code_version.json").write_text(dumps(code_version()))
         (tmp / "prompts.json").write_text(json.dumps(prompts, indent=0))
         (tmp / "train_log.json").write_text(
-            dumps({"losses": losses, "seconds": seconds, "finished_at": datetime.now(UTC).isoformat()})
+            dumps(
+                {
+                    "losses": losses,
+                    "seconds": seconds,
+                    "cpu_seconds": cpu_seconds,
+                    "finished_at": datetime.now(UTC).isoformat(),
+                }
+            )
         )
     atomic_write_text(out.parent / LATEST, out.name + "\n")
 
@@ -236,7 +293,9 @@ def load_policy(data_dir: str | Path, model_id: str | None = None, device: str =
     cfg = TrainConfig.model_validate_json((d / "config.json").read_text())
     state = torch.load(d / "weights.pt", map_location="cpu", weights_only=True)
     text_dim = state["text_proj.0.weight"].shape[1]
-    model = ViLTPolicy(cfg, text_dim, state["state_mean"].reshape(-1, 3), float(state["state_std"]))
+    model = ViLTPolicy(
+        cfg, text_dim, state["state_mean"].reshape(-1, 3), float(state["state_std"]), state["delta_scale"]
+    )
     model.load_state_dict(state)
     model.to(resolve_device(device)).eval()
     return model, cfg, json.loads((d / "data_snapshot.json").read_text())
