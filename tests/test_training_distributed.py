@@ -294,3 +294,43 @@ def test_augmentation_draws_are_dealt_to_ranks_like_the_windows(wh: Path) -> Non
         swapped += int((whole.prompt_id != own_prompts).sum())
         flipped += int((whole.state != own_state).any(axis=(1, 2, 3)).sum())
     assert swapped > 0 and 0 < flipped < 24  # the draws did something, not everything
+
+
+def test_train_dist_passes_the_preset_and_ablation_to_every_rank(wh: Path, monkeypatch) -> None:
+    """`openego train-dist --preset paper --ablation no-text`: the ranks' config file is the merged
+    TrainConfig (torchrun itself replaced by a stub that reads it; the torchrun test above runs it)."""
+    from typer.testing import CliRunner
+
+    from orchestration.cli import distributed_commands
+    from orchestration.cli.main import app
+
+    seen: list[dict] = []
+
+    def fake_call(cmd: list[str]) -> int:
+        seen.append(json.loads(Path(cmd[cmd.index("--config") + 1]).read_text()))
+        return 0
+
+    monkeypatch.setattr(distributed_commands.subprocess, "call", fake_call)
+    args = [
+        "train-dist",
+        "--data-dir",
+        str(wh),
+        "--preset",
+        "paper",
+        "--ablation",
+        "no-text",
+        "--batch-size",
+        "112",
+    ]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cfg = TrainConfig.model_validate(seen[0])
+    assert (cfg.ablation, cfg.batch_size, cfg.steps, cfg.d_model, cfg.data_fraction) == (
+        "no-text",
+        112,
+        15000,
+        256,
+        0.001,
+    )
+    bad = CliRunner().invoke(app, ["train-dist", "--data-dir", str(wh), "--ablation", "no-words"])
+    assert bad.exit_code != 0 and "unknown ablation" in bad.output and len(seen) == 1
