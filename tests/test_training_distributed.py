@@ -25,6 +25,7 @@ from openego_assets.errors import ReaderError
 from training.config import TrainConfig
 from training.data import gather
 from training.distributed import DistEnv, GlobalBatchSampler
+from training.loaders import MemoryLoader
 from training.stream import StreamLoader, hand_frame_files
 from training.train import models_dir, prepare_data, train
 
@@ -93,7 +94,14 @@ def test_stream_yields_the_in_memory_windows_in_a_bounded_buffer(wh: Path) -> No
     assert capped.max_buffered <= 3 and capped.max_buffered_frames <= 80 + 2 * 75
     store, split, fill = prepare_data(cfg)
     np.testing.assert_allclose(loader.fill, fill, atol=1e-6)
-    assert loader.prompts == store.prompts
+    assert loader.prompts == store.prompts  # the same look-ahead prompts (prompt_lookahead_s 1 s)
+    assert cfg.prompt_lookahead_s > 0
+    mem_loader = MemoryLoader(store, split, fill, cfg)
+    np.testing.assert_array_equal(loader.prompt_windows, mem_loader.prompt_windows)
+    # The output scale from the statistics pass: every window, but a joint not yet seen in its
+    # recording is left out (memory: compared with the fill), so close, not equal.
+    assert loader.delta_scale.shape == mem_loader.delta_scale.shape == (cfg.horizon, 42)
+    torch.testing.assert_close(loader.delta_scale, mem_loader.delta_scale, rtol=0.05, atol=1e-4)
     from training.data import snapshot
 
     mem_snap = snapshot(store, split)
@@ -165,10 +173,15 @@ def test_global_batch_sampler_ranks_slice_the_one_process_batch() -> None:
 def test_train_with_the_stream_loader_writes_an_artifact(wh: Path, tmp_path: Path) -> None:
     d = tmp_path / "wh"
     shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
-    res = train(TrainConfig(data_dir=str(d), loader="stream", steps=3, batch_size=8, **TINY))
+    # The stream loader with the policy's per-batch features: mirror images, shuffled prompts, EMA.
+    fields = dict(TINY, loader="stream", steps=3, batch_size=8, mirror_augment=True, ema_decay=0.5)
+    res = train(TrainConfig(data_dir=str(d), ablation="shuffled-text", **fields))
+    assert res.model_id.endswith("-shuffled-text")
     assert len(res.losses) == 3 and np.isfinite(res.losses).all()
     snap = json.loads((res.model_dir / "data_snapshot.json").read_text())
     assert snap["loader"] == "stream" and len(snap["train_recordings"]) == 4
+    with pytest.raises(ValueError, match="data_fraction"):
+        StreamLoader(TrainConfig(data_dir=str(d), data_fraction=0.5, **TINY))
 
 
 # --- openego train-dist -> torchrun, 2 processes -----------------------------------------------------------------------
@@ -208,7 +221,12 @@ def _train_dist(nproc: int, cfg_file: Path, timeout_s: float = 240) -> str:
 
 
 def test_torchrun_two_processes_match_one_process_with_the_combined_batch(wh: Path, tmp_path: Path) -> None:
-    fields = dict(TINY, steps=3, warmup_steps=1, seed=5, use_image=True)
+    # The distance loss (the default) with its per-step/joint scale, and EMA weights (the saved ones).
+    # Mirror augmentation stays off here (TINY): its flips are rank-split like the windows (the test
+    # below), but Adam turns float-order noise in the image stem's near-zero gradients into ~1e-5
+    # weight differences, past this test's tolerance.
+    fields = dict(TINY, steps=3, warmup_steps=1, seed=5, use_image=True, ema_decay=0.5)
+    assert TrainConfig(data_dir=".", **fields).loss == "distance"
     two_dir, one_dir = tmp_path / "two", tmp_path / "one"
     for d in (two_dir, one_dir):
         shutil.copytree(wh, d, ignore=shutil.ignore_patterns("models"))
@@ -247,3 +265,72 @@ def test_torchrun_two_processes_match_one_process_with_the_combined_batch(wh: Pa
         w1 = {tuple(w) for w in logs[1][step]}
         assert len(w0) == len(w1) == 4 and not w0 & w1
         assert w0 | w1 == {tuple(w) for w in single[step]}
+
+
+def test_augmentation_draws_are_dealt_to_ranks_like_the_windows(wh: Path) -> None:
+    """Mirror flips and shuffled-text prompts come from one draw per global batch (seed, step); rank r
+    keeps positions r, r + world, ... as GlobalBatchSampler deals windows: two ranks' augmented
+    batches are the one-process augmented batch, split."""
+    from training.augment import BatchAugment, with_mirrored_prompts
+
+    fields = dict(TINY, batch_size=4, mirror_augment=True, ablation="shuffled-text")
+    cfg = TrainConfig(data_dir=str(wh), **fields)
+    one_cfg = cfg.model_copy(update={"batch_size": 8})
+    store, split, fill = prepare_data(cfg)
+    _, mirror_of = with_mirrored_prompts(store.prompts)
+    one = MemoryLoader(store, split, fill, one_cfg)
+    ranks = [MemoryLoader(store, split, fill, cfg, DistEnv(2, r)) for r in range(2)]
+    aug_one = BatchAugment(one_cfg, DistEnv(), one.prompt_windows, mirror_of)
+    aug_ranks = [BatchAugment(cfg, DistEnv(2, r), ranks[r].prompt_windows, mirror_of) for r in range(2)]
+    swapped = flipped = 0
+    for step in range(3):
+        plain = one.next_batch()[0]
+        own_prompts, own_state = plain.prompt_id.copy(), plain.state.copy()
+        whole = aug_one(plain, step)
+        parts = [aug_ranks[r](ranks[r].next_batch()[0], step) for r in range(2)]
+        for r in range(2):
+            for k in ("prompt_id", "state", "state_visible", "target", "target_mask", "image"):
+                np.testing.assert_array_equal(getattr(parts[r], k), getattr(whole, k)[r::2], err_msg=k)
+        swapped += int((whole.prompt_id != own_prompts).sum())
+        flipped += int((whole.state != own_state).any(axis=(1, 2, 3)).sum())
+    assert swapped > 0 and 0 < flipped < 24  # the draws did something, not everything
+
+
+def test_train_dist_passes_the_preset_and_ablation_to_every_rank(wh: Path, monkeypatch) -> None:
+    """`openego train-dist --preset paper --ablation no-text`: the ranks' config file is the merged
+    TrainConfig (torchrun itself replaced by a stub that reads it; the torchrun test above runs it)."""
+    from typer.testing import CliRunner
+
+    from orchestration.cli import distributed_commands
+    from orchestration.cli.main import app
+
+    seen: list[dict] = []
+
+    def fake_call(cmd: list[str]) -> int:
+        seen.append(json.loads(Path(cmd[cmd.index("--config") + 1]).read_text()))
+        return 0
+
+    monkeypatch.setattr(distributed_commands.subprocess, "call", fake_call)
+    args = [
+        "train-dist",
+        "--data-dir",
+        str(wh),
+        "--preset",
+        "paper",
+        "--ablation",
+        "no-text",
+        "--batch-size",
+        "112",
+    ]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cfg = TrainConfig.model_validate(seen[0])
+    assert (cfg.ablation, cfg.batch_size, cfg.steps, cfg.d_model, cfg.data_fraction) == (
+        "no-text",
+        112,
+        15000,
+        256,
+        0.001,
+    )
+    bad = CliRunner().invoke(app, ["train-dist", "--data-dir", str(wh), "--ablation", "no-words"])
+    assert bad.exit_code != 0 and "unknown ablation" in bad.output and len(seen) == 1

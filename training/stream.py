@@ -5,7 +5,11 @@ holds at most `buffer_recordings` resampled recordings (plus one Parquet record 
 
 1. A statistics pass streams every recording once (joints only, no video) for what needs the
    whole training side: the input fill (mean visible position per joint), the state scale, the
-   prompt vocabulary, which recordings have >= 2 frames (for the split hash and snapshot).
+   output scale (per-step, per-joint RMS motion of every training window: ViLTPolicy.delta_scale;
+   a window whose q_t joint was not yet seen in its recording is left out of that joint's RMS,
+   where the memory loader compares with the input fill), the prompt vocabulary (looking ahead
+   `prompt_lookahead_s`, as the memory loader) and training windows per prompt (shuffled-text
+   ablation), which recordings have >= 2 frames (for the split hash and snapshot).
 2. Batches: the rank's training recordings are read unit by unit (runs of row groups that no
    recording crosses, found from the row-group statistics of recording_id, in a seeded order per
    epoch), a recording at a time; each is resampled with the same `data.resample_recording` the
@@ -14,6 +18,8 @@ holds at most `buffer_recordings` resampled recordings (plus one Parquet record 
    windows uniformly without replacement from the buffer's remaining windows; a block leaves the
    buffer when all its windows were drawn. Every window of every training recording is drawn once
    per epoch. The recordings and primitives tables (metadata, not frames) are held whole.
+   Mirror augmentation and the shuffled-text ablation apply per batch (training/augment.py), as
+   for the memory loader; `data_fraction` < 1 is not supported here (an error).
 
 Every rank runs the statistics pass over all recordings (so all agree on the fill, the scale and
 the vocabulary without communicating); it costs one read of the joints, no video.
@@ -36,6 +42,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+import torch
 
 from openego_assets import warehouse
 from openego_assets.errors import ReaderError
@@ -47,6 +54,7 @@ from training.data import (
     SplitAssignment,
     VideoFrameCache,
     assign_split_ids,
+    forward_fill,
     gather,
     hand_arrays,
     resample_by_time,
@@ -56,6 +64,7 @@ from training.data import (
     _prompts_for as prompts_for,
 )
 from training.distributed import DistEnv, shard_ids
+from training.model import delta_scale_from_sums
 
 _COLUMNS = [
     "recording_id",
@@ -164,6 +173,21 @@ def iter_recording_rows(
             yield current, _sorted_rows(pieces)
 
 
+def _motion_sums(joints: np.ndarray, vis: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 42) sum of |q_{s+k} - q_s|^2 / 3 over one recording's windows s (visible targets, q_s
+    forward-filled within the recording; a joint not yet seen is left out) and their number."""
+    n = len(joints)
+    nan = np.full((joints.shape[1], 3), np.nan, np.float32)
+    base = forward_fill(joints, vis, np.zeros(n, np.int64), nan)[: n - 1]  # windows: every frame but the last
+    fut = np.arange(n - 1)[:, None] + np.arange(1, horizon + 1)
+    inside = fut < n
+    fut = np.minimum(fut, n - 1)
+    m = vis[fut] & inside[..., None] & np.isfinite(base[:, None, :, 0])
+    d2 = ((joints[fut] - base[:, None]) ** 2).sum(-1) / 3.0
+    d2 = np.where(m, d2, 0.0)
+    return d2.sum(0, dtype=np.float64), m.sum(0).astype(np.float64)
+
+
 def _sorted_rows(pieces: list[pa.Table]) -> pa.Table:
     t = pa.concat_tables(pieces)
     fi = t.column("frame_index").to_numpy()
@@ -180,7 +204,9 @@ class StreamStats:
     split: SplitAssignment  # indices into kept_ids
     fill: np.ndarray  # (42, 3) float32
     state_std: float
+    delta_scale: torch.Tensor  # (T, 42)
     prompts: list[str]
+    prompt_windows: np.ndarray  # (len(prompts),) training windows per prompt
     resampled_frames: int
     train_windows: int
     row_counts: dict[str, int]
@@ -197,6 +223,10 @@ class StreamLoader:
         buffer_recordings: int | None = None,
         buffer_frames: int | None = None,
     ):
+        if cfg.data_fraction < 1:
+            raise ValueError(
+                "loader 'stream' trains on every window: data_fraction < 1 needs loader 'memory'"
+            )
         self.cfg = cfg
         self.env = env or DistEnv()
         self.buffer_recordings = buffer_recordings or cfg.stream_buffer_recordings
@@ -213,12 +243,14 @@ class StreamLoader:
         self.files = hand_frame_files(cfg.data_dir, cfg.sources)
         self.units = [u for _, f in self.files for u in read_units(f)]
         self.video_cache = (
-            VideoFrameCache(Path(cfg.data_dir) / "cache", cfg.image_size) if cfg.use_image else None
+            VideoFrameCache(Path(cfg.data_dir) / "cache", cfg.image_size) if cfg.image_input else None
         )
         self.stats = self._statistics(len(recs))
         self.prompts = self.stats.prompts
         self.fill = self.stats.fill
         self.state_std = self.stats.state_std
+        self.delta_scale = self.stats.delta_scale
+        self.prompt_windows = self.stats.prompt_windows
         self._lookup = {p: i for i, p in enumerate(self.prompts)}
         train_ids = [self.stats.kept_ids[i] for i in self.stats.split.train]
         self.rank_ids = shard_ids(train_ids, self.env)
@@ -241,17 +273,28 @@ class StreamLoader:
         n_vis = 0
         kept: list[str] = []
         prompts: set[str] = set()
+        prompt_windows: dict[str, int] = {}
         frames = windows = 0
         cfg = self.cfg
+        d2_sum = np.zeros((cfg.horizon, 2 * 21))
+        d2_cnt = np.zeros((cfg.horizon, 2 * 21))
         for rid, rows in iter_recording_rows(self.units, set(self.recordings)):
             times, joints, vis = resample_by_time(*hand_arrays(rows), cfg.fps, cfg.max_gap_s)
             if len(times) < 2:
                 continue
             kept.append(rid)
             frames += len(times)
-            prompts.update(prompts_for(times, self.primitives.get(rid, []), self.recordings[rid].get("task")))
+            labels, _ = prompts_for(
+                times, self.primitives.get(rid, []), self.recordings[rid].get("task"), cfg.prompt_lookahead_s
+            )
+            prompts.update(labels)
             if rid in train_side:
                 windows += len(times) - 1
+                for label in labels[:-1]:  # a window starts at every frame but the last
+                    prompt_windows[label] = prompt_windows.get(label, 0) + 1
+                s, c = _motion_sums(np.nan_to_num(joints, nan=0.0), vis, cfg.horizon)
+                d2_sum += s
+                d2_cnt += c
                 j = np.where(vis[..., None], np.nan_to_num(joints, nan=0.0), 0.0).astype(np.float64)
                 tot += j.sum(0)
                 cnt += vis.sum(0)
@@ -272,7 +315,10 @@ class StreamLoader:
             "hand_frames": hf_rows,
             "primitives": sum(map(len, self.primitives.values())),
         }
-        return StreamStats(kept, split, fill, std, sorted(prompts), frames, windows, counts)
+        vocab = sorted(prompts)
+        scale = delta_scale_from_sums(torch.from_numpy(d2_sum).float(), torch.from_numpy(d2_cnt).float())
+        per_prompt = np.asarray([prompt_windows.get(p, 0) for p in vocab], np.int64)
+        return StreamStats(kept, split, fill, std, scale, vocab, per_prompt, frames, windows, counts)
 
     # --- recordings -> shuffle buffer -> batches -----------------------------------------------
 
@@ -292,6 +338,7 @@ class StreamLoader:
                 image_size=cfg.image_size,
                 video_cache=self.video_cache,
                 data_dir=self.data_dir,
+                prompt_lookahead_s=cfg.prompt_lookahead_s,
             )
             if res is not None:
                 yield rec, res
@@ -313,6 +360,7 @@ class StreamLoader:
             images=np.concatenate([res[3] for _, res in items]),
             prompt_id=np.asarray([self._lookup[p] for _, res in items for p in res[4]], np.int32),
             prompts=self.prompts,
+            frame_actor=np.asarray([a for _, res in items for a in res[5]], dtype=object),
         )
         store.set_fill(self.fill)
         return store
