@@ -1,25 +1,31 @@
 """From native files to warehouse tables: read, quarantine, publish (plain Python, no Dagster).
 
-`ingest_source` is one read pass over a source's roots. It writes the source's `recordings`,
-`hand_frames`, `primitives`, `quarantine`, `splits` and `license_manifest` partitions into temp
-folders, then `warehouse.publish` swaps them in together: a failed or interrupted run leaves the
-source wholly as it was, a finished one wholly new. Nothing is left in a staging folder for a later
-step to pick up.
+`ingest_source` lists a source's recordings once, files each under its shard (a stable hash of
+its id, `openego_assets.shards`) and reads shard by shard. Each shard's `recordings`,
+`hand_frames`, `primitives`, `quarantine` and `splits` go into temp folders and `warehouse.publish`
+swaps them in together with the shard's manifest (the native files it read): a failed or
+interrupted shard is left wholly as it was, a finished one wholly new, other shards untouched. A
+shard whose manifest did not change since its last publish is skipped without reading a file.
+Nothing is left in a staging folder for a later step to pick up.
 
 Who is to blame decides what happens:
 - bad data (`ReaderError`: this file, this reason) quarantines that recording, the rest goes on;
 - a shared file many recordings depend on (`SharedFileError`), a missing hand or MANO model, a
   root that is gone or unreadable, a reader bug: `IngestError`, nothing of the source is published;
-- more than `max_quarantine_fraction` of the recordings quarantined: `IngestError` too.
+- more than `max_quarantine_fraction` of a shard's recordings quarantined: `IngestError` too;
+- the code's shard count of the source differs from the warehouse's: `IngestError` (re-shard).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import re
-from collections.abc import Callable, Iterator
+import shutil
+import uuid
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -27,7 +33,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from openego_assets import warehouse
+from openego_assets import shards, warehouse
+from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
 from openego_assets.recording import RecordingData
@@ -40,8 +47,12 @@ from schemas.tables import TABLES
 
 log = logging.getLogger(__name__)
 FLUSH_ROWS = 250_000
-# The tables one read pass of a source writes; published together or not at all.
-SOURCE_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits", "license_manifest")
+# The tables one read pass of a shard writes; published together (with its manifest) or not at all.
+SHARD_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits")
+SOURCE_TABLES = (*SHARD_TABLES, "license_manifest")
+# Bump when what a shard's rows depend on changes beyond its files and options (forces re-reads).
+MANIFEST_FORMAT = 1
+HASHED_FILE_BYTES = 64 * 1024  # files this small (annotation JSON, calibration) are hashed too
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
 
@@ -77,6 +88,13 @@ class StageResult:
     quarantined: list[QuarantineEntry] = field(default_factory=list)
     readers: dict[str, int] = field(default_factory=dict)
     published: dict[str, int] = field(default_factory=dict)
+    # Per shard ingested: "read" (published anew) or "skipped" (manifest unchanged, nothing read).
+    shards: dict[int, str] = field(default_factory=dict)
+    digests: dict[int, str] = field(default_factory=dict)  # per shard: its manifest's digest
+
+    @property
+    def skipped(self) -> list[int]:
+        return sorted(k for k, v in self.shards.items() if v == "skipped")
 
 
 IngestResult = StageResult
@@ -129,18 +147,17 @@ def check_roots(source: str, roots: list[SourceRoot], config_file: str | Path | 
             )
 
 
-def iter_source(
-    source: str, roots: list[SourceRoot], on_quarantine: Callable[[QuarantineEntry], None]
-) -> Iterator[tuple[str, RecordingData]]:
-    """Yield (reader name, recording) for every good recording of `source` under its roots.
+Found = tuple[RecordingRef, SourceReader, str]  # a discovered recording, its reader and the reader's name
 
-    A recording whose read fails with `ReaderError` goes to `on_quarantine` with the file and the
-    reason. Anything else is not the recording's fault and raises `IngestError`.
-    """
+
+def discover(source: str, roots: list[SourceRoot]) -> list[Found]:
+    """Every recording of `source` under its roots, sorted by recording id, nothing read yet.
+
+    Anything but bad data while listing (a shared file, a reader bug) raises `IngestError`."""
     if source not in SOURCE_IDS:
         raise ValueError(f"unknown source {source!r}; expected one of {SOURCE_IDS}")
     check_roots(source, roots)
-    refs: list[tuple[RecordingRef, SourceReader, str]] = []
+    refs: list[Found] = []
     for root in roots:
         path = Path(root.root)
         reader = get_reader(root.reader, **root.options)
@@ -151,6 +168,33 @@ def iter_source(
         except Exception as e:
             raise _unexpected(source, root.reader, path, e, "listing the recordings under") from e
     refs.sort(key=lambda r: r[0].recording_id)  # hand_frames is sorted by recording_id
+    return refs
+
+
+def by_shard(source: str, refs: list[Found]) -> dict[int, list[Found]]:
+    """The discovered recordings of each shard (from the id alone: nothing is read)."""
+    count = shards.shard_count(source)
+    out: dict[int, list[Found]] = {k: [] for k in range(count)}
+    for found in refs:
+        out[shards.shard_of(found[0].recording_id, count)].append(found)
+    return out
+
+
+def iter_source(
+    source: str, roots: list[SourceRoot], on_quarantine: Callable[[QuarantineEntry], None]
+) -> Iterator[tuple[str, RecordingData]]:
+    """Yield (reader name, recording) for every good recording of `source` under its roots."""
+    yield from iter_refs(source, discover(source, roots), on_quarantine)
+
+
+def iter_refs(
+    source: str, refs: list[Found], on_quarantine: Callable[[QuarantineEntry], None]
+) -> Iterator[tuple[str, RecordingData]]:
+    """Read `refs` (sorted by id), yielding (reader name, recording) for every good one.
+
+    A recording whose read fails with `ReaderError` goes to `on_quarantine` with the file and the
+    reason. Anything else is not the recording's fault and raises `IngestError`.
+    """
     seen: set[str] = set()
     for ref, reader, name in refs:
         bad_name = _not_utf8(ref)
@@ -179,6 +223,73 @@ def iter_source(
             continue
         seen.add(ref.recording_id)
         yield name, data
+
+
+# --- shard manifests: what a shard's rows were read from ------------------------------------
+
+
+def _file_entry(path: Path, st: os.stat_result) -> dict:
+    entry: dict = {"path": _printable(str(path)), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    if st.st_size <= HASHED_FILE_BYTES:
+        try:
+            entry["blake2b"] = hashlib.blake2b(path.read_bytes(), digest_size=16).hexdigest()
+        except OSError:
+            pass  # unreadable: the reader will say so when the shard is read
+    return entry
+
+
+def _list_files(path: Path, recursive: bool, out: dict[str, dict]) -> None:
+    try:
+        st = path.stat()
+    except OSError:
+        out.setdefault(_printable(str(path)), {"path": _printable(str(path)), "missing": True})
+        return
+    if not path.is_dir():
+        out.setdefault(_printable(str(path)), _file_entry(path, st))
+        return
+    if recursive:
+        for dirpath, dirnames, filenames in os.walk(path):
+            dirnames.sort()
+            for fn in sorted(filenames):
+                f = Path(dirpath) / fn
+                try:
+                    out.setdefault(_printable(str(f)), _file_entry(f, f.stat()))
+                except OSError:
+                    continue
+        return
+    # A folder above the recording (its root, a split folder): its own files only, not its tree.
+    with os.scandir(path) as it:
+        for e in sorted(it, key=lambda e: e.name):
+            if e.is_file():
+                f = Path(e.path)
+                out.setdefault(_printable(str(f)), _file_entry(f, e.stat()))
+
+
+def shard_manifest(source: str, shard: int, refs: list[Found], roots: list[SourceRoot]) -> dict:
+    """The native files a shard's recordings are read from (path, size, mtime_ns, blake2b of
+    small ones) and the roots with their reader options; `digest` hashes all of it. (The split
+    settings are not in it: a new seed recomputes the splits, it does not re-read the shard.)
+
+    A recording's own folder is listed recursively; a folder a reader names above the recording
+    (its root, a split folder) only by its own files (a shared annotation file, not the tree)."""
+    files: dict[str, dict] = {}
+    for ref, _, _ in refs:
+        own = Path(ref.path)
+        _list_files(own, True, files)
+        for p in ref.files.values():
+            p = Path(p)
+            _list_files(p, p not in own.parents, files)
+    body = {
+        "format": MANIFEST_FORMAT,
+        "source": source,
+        "shard": shard,
+        "shard_count": shards.shard_count(source),
+        "roots": [r.model_dump(mode="json") for r in roots],
+        "recordings": [_printable(ref.recording_id) for ref, _, _ in refs],
+        "files": [files[k] for k in sorted(files)],
+    }
+    digest = hashlib.blake2b(json.dumps(body, sort_keys=True).encode(), digest_size=16).hexdigest()
+    return {"digest": digest, **body}
 
 
 def _not_utf8(ref: RecordingRef) -> str | None:
@@ -262,64 +373,158 @@ def ingest_source(
     config: PlatformConfig | None = None,
     max_quarantine_fraction: float | None = None,
     config_file: str | Path | None = None,
+    shards_wanted: Iterable[int] | None = None,
+    force: bool = False,
 ) -> StageResult:
-    """Read every recording of `source` under `roots` and publish its tables together.
+    """Ingest the shards `shards_wanted` of `source` (all of them by default), each published on
+    its own with its manifest; a shard whose manifest is unchanged is skipped (nothing read)
+    unless `force`.
 
-    Raises IngestError (and publishes nothing) for anything that is not one recording's bad data,
-    and when more than `max_quarantine_fraction` of the recordings were quarantined."""
+    Raises IngestError for anything that is not one recording's bad data (the failing shard is not
+    published; shards published before it stay), when more than `max_quarantine_fraction` of a
+    shard's recordings were quarantined, and when the source's shard count changed."""
     config = config or PlatformConfig()
     result = StageResult(source)
-    with warehouse.source_lock(data_dir, source):
-        warehouse.recover(data_dir, source)
-        check_roots(source, roots, config_file)
+    count = shards.shard_count(source)
+    wanted = sorted(set(shards_wanted)) if shards_wanted is not None else list(range(count))
+    bad = [k for k in wanted if not 0 <= k < count]
+    if bad:
+        raise ValueError(f"{source} has shards 0..{count - 1}; no shard {bad[0]}")
+    check_roots(source, roots, config_file)
+    try:
+        warehouse.check_shard_count(data_dir, source, count)
+    except warehouse.ShardCountChanged as e:
+        raise IngestError(source, "its shard count changed", str(e)) from None
+    found = by_shard(source, discover(source, roots))
+    # The quarantine limit is over the whole source: every recording found, every shard's bad ones
+    # (the published count of the shards this run does not read), so small shards are not judged alone.
+    total = sum(len(v) for v in found.values())
+    bad = sum(
+        (warehouse.read_manifest(data_dir, source, k) or {}).get("quarantined", 0)
+        for k in range(count)
+        if k not in wanted
+    )
+    for k in wanted:
+        bad += ingest_shard(
+            data_dir,
+            source,
+            k,
+            found[k],
+            roots,
+            result,
+            progress,
+            config,
+            max_quarantine_fraction,
+            force,
+            quarantine_base=(bad, total),
+        )
+    if wanted:
+        write_license_manifest(data_dir, source)
+        result.published["license_manifest"] = 1
+    return result
+
+
+def ingest_shard(
+    data_dir: str | Path,
+    source: str,
+    shard: int,
+    refs: list[Found],
+    roots: list[SourceRoot],
+    result: StageResult,
+    progress: Callable[[str], None] | None,
+    config: PlatformConfig,
+    max_quarantine_fraction: float | None,
+    force: bool = False,
+    quarantine_base: tuple[int, int] | None = None,
+) -> int:
+    """Read one shard's recordings and publish its tables and manifest together (or skip it).
+
+    `quarantine_base`: (recordings quarantined in the source's other shards, recordings the source
+    has); the limit is checked on the source's total. Returns the shard's quarantined count."""
+    with warehouse.source_lock(data_dir, source, shard):
+        warehouse.recover(data_dir, f"{source}-{shard:03d}")
+        manifest = shard_manifest(source, shard, refs, roots)
+        result.digests[shard] = manifest["digest"]
+        old = warehouse.read_manifest(data_dir, source, shard)
+        if not force and old is not None and old.get("digest") == manifest["digest"]:
+            result.shards[shard] = "skipped"
+            return int(old.get("quarantined", 0))
+        shard_result = StageResult(source)
         writers = {
             t: warehouse.PartitionWriter(
                 data_dir,
                 t,
                 source,
+                shard=shard,
                 row_group_size=warehouse.HAND_FRAMES_ROW_GROUP if t == "hand_frames" else None,
             )
-            for t in SOURCE_TABLES
+            for t in SHARD_TABLES
         }
+        manifest_tmp = warehouse.manifest_path(data_dir, source, shard).parent.with_name(
+            f".tmp-shard={shard:03d}-{uuid.uuid4().hex[:8]}"
+        )
         try:
-            _read_into(writers, source, roots, result, progress, config)
-            total = result.recordings + len(result.quarantined)
+            _read_into(writers, source, refs, shard_result, progress, config)
+            n_bad = len(shard_result.quarantined)
+            bad_before, total = quarantine_base or (0, shard_result.recordings + n_bad)
             if (
                 max_quarantine_fraction is not None
                 and total
-                and len(result.quarantined) > (max_quarantine_fraction * total)
+                and bad_before + n_bad > (max_quarantine_fraction * total)
             ):
-                reasons = "; ".join(f"{q.file}: {q.reason}" for q in result.quarantined[:3])
+                reasons = "; ".join(f"{q.file}: {q.reason}" for q in shard_result.quarantined[:3])
                 raise IngestError(
                     source,
-                    f"{len(result.quarantined)} of {total} recordings quarantined, more than the allowed "
-                    f"{max_quarantine_fraction:.0%} (first: {reasons})",
+                    f"{bad_before + n_bad} of {total} recordings quarantined, more than the allowed "
+                    f"{max_quarantine_fraction:.0%} (shard {shard}: {n_bad}; first: {reasons})",
                     "fix the files or the reader options (is this the right --source for the folder?), "
-                    "or raise max_quarantine_fraction; nothing of the source was published",
+                    "or raise max_quarantine_fraction; nothing of this shard was published",
                 )
-            result.published = warehouse.publish(data_dir, source, list(writers.values()))
+            manifest["recordings_read"] = shard_result.recordings
+            manifest["quarantined"] = n_bad
+            manifest_tmp.mkdir(parents=True)
+            (manifest_tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+            (manifest_tmp / SPLITS_MARKER).write_text(json.dumps(_splits_marker(manifest["digest"], config)))
+            published = warehouse.publish(
+                data_dir,
+                source,
+                list(writers.values()),
+                shard=shard,
+                extra=[(manifest_tmp, warehouse.manifest_path(data_dir, source, shard).parent)],
+            )
         except BaseException:
             for w in writers.values():
                 w.abort()
+            if not any(w.journaled for w in writers.values()):
+                shutil.rmtree(manifest_tmp, ignore_errors=True)
             raise
-    return result
+    result.shards[shard] = "read"
+    result.recordings += shard_result.recordings
+    result.frames += shard_result.frames
+    result.primitives += shard_result.primitives
+    result.quarantined += shard_result.quarantined
+    for name, n in shard_result.readers.items():
+        result.readers[name] = result.readers.get(name, 0) + n
+    for t, n in published.items():
+        result.published[t] = result.published.get(t, 0) + n
+    return len(shard_result.quarantined)
 
 
 def _read_into(
     writers: dict[str, warehouse.PartitionWriter],
     source: str,
-    roots: list[SourceRoot],
+    refs: list[Found],
     result: StageResult,
     progress: Callable[[str], None] | None,
     config: PlatformConfig,
 ) -> None:
-    """The read pass: every table's rows into its writer's temp folder (frames in batches)."""
+    """The read pass of one shard: every table's rows into its writer's temp folder (frames in batches)."""
     frames_w = writers["hand_frames"]
     rec_rows: list[dict] = []
     prim_rows: list[dict] = []
     batch: list[pa.Table] = []
     batch_rows = 0
-    for name, data in iter_source(source, roots, result.quarantined.append):
+    for name, data in iter_refs(source, refs, result.quarantined.append):
         try:
             rec, prims, t = _recording_tables(data)
         except (UnicodeEncodeError, pa.ArrowInvalid) as e:
@@ -348,15 +553,15 @@ def _read_into(
     writers["primitives"].write(prims_t.sort_by([("recording_id", "ascending"), ("t_start", "ascending")]))
     writers["quarantine"].write(_records_table([q.model_dump() for q in result.quarantined], "quarantine"))
     writers["splits"].write(compute_splits(recs, config))
-    writers["license_manifest"].write(_records_table([LICENSES[source].model_dump()], "license_manifest"))
 
 
 def write_license_manifest(data_dir: str | Path, source: str) -> int:
-    row = LICENSES[source].model_dump()
-    with warehouse.source_lock(data_dir, source):
-        return warehouse.write_partition(
-            data_dir, "license_manifest", source, _records_table([row], "license_manifest")
-        )
+    """The source's license row; rewritten only when it differs (every shard's step may call this)."""
+    table = _records_table([LICENSES[source].model_dump()], "license_manifest")
+    with warehouse.license_lock(data_dir, source):
+        if warehouse.read_table(data_dir, "license_manifest", [source]).equals(table):
+            return table.num_rows
+        return warehouse.write_partition(data_dir, "license_manifest", source, table)
 
 
 def split_of(key: str, seed: int, heldout_fraction: float) -> str:
@@ -379,11 +584,46 @@ def compute_splits(recordings: pa.Table, config: PlatformConfig) -> pa.Table:
     return pa.table({"recording_id": ids, "split": splits}, schema=TABLES["splits"])
 
 
-def write_splits(data_dir: str | Path, source: str, config: PlatformConfig) -> pa.Table:
-    with warehouse.source_lock(data_dir, source):
-        recs = warehouse.read_table(data_dir, "recordings", [source])
+SPLITS_MARKER = "splits.json"  # beside a shard's manifest: the manifest and split settings its splits are of
+
+
+def _splits_marker(digest: str, config: PlatformConfig) -> dict:
+    return {
+        "manifest": digest,
+        "config": config.model_dump(mode="json", include={"heldout_fraction", "split_seed", "split_by"}),
+    }
+
+
+def splits_up_to_date(data_dir: str | Path, source: str, shard: int, config: PlatformConfig) -> bool:
+    """Whether the shard's splits were computed from its current rows with these split settings
+    (reads two small JSON files, no table)."""
+    manifest = warehouse.read_manifest(data_dir, source, shard)
+    marker = warehouse.manifest_path(data_dir, source, shard).with_name(SPLITS_MARKER)
+    if manifest is None or not marker.exists():
+        return False
+    return json.loads(marker.read_text()) == _splits_marker(manifest["digest"], config)
+
+
+def write_splits(data_dir: str | Path, source: str, config: PlatformConfig, shard: int) -> pa.Table | None:
+    """Recompute one shard's splits from its recordings (reads that shard only); None when they
+    are up to date already (nothing read)."""
+    with warehouse.source_lock(data_dir, source, shard):
+        if splits_up_to_date(data_dir, source, shard, config):
+            return None
+        recs = warehouse.read_table(data_dir, "recordings", [source], shard=shard)
         t = compute_splits(recs, config)
-        warehouse.write_partition(data_dir, "splits", source, t)
+        writer = warehouse.PartitionWriter(data_dir, "splits", source, shard=shard)
+        try:
+            writer.write(t)
+            warehouse.publish(data_dir, f"{source}-splits", [writer], shard=shard)
+        except BaseException:
+            writer.abort()
+            raise
+        manifest = warehouse.read_manifest(data_dir, source, shard)
+        if manifest is not None:
+            marker = warehouse.manifest_path(data_dir, source, shard).with_name(SPLITS_MARKER)
+            with atomic_path(marker) as tmp:
+                tmp.write_text(json.dumps(_splits_marker(manifest["digest"], config)))
     return t
 
 

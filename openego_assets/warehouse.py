@@ -1,12 +1,18 @@
 """The Parquet warehouse and its DuckDB catalog.
 
-Layout: <data-dir>/warehouse/<table>/source=<id>/part-<n>.parquet (hive partitions, one per
-source), <data-dir>/openego.duckdb holding one view per table (SQL in sql/). Every write goes to a
-temporary folder first and is swapped in by rename, so an interrupted run leaves the previous
-partition intact. `publish` swaps several tables' partitions of one source as one step (a journal
-makes it all-or-nothing even across a crash), and the catalog is built in a temporary file and
-renamed into place, so it is never a lock that writers share: a process holding the old catalog
-open keeps reading it.
+Layout: <data-dir>/warehouse/<table>/source=<id>/shard=<kkk>/part-<n>.parquet for the tables one
+ingest shard writes (`SHARDED`: hive partitions by source and shard, see openego_assets/shards.py),
+<data-dir>/warehouse/<table>/source=<id>/part-<n>.parquet for the other per-source tables (the
+license manifest), <data-dir>/warehouse/<table>/part-<n>.parquet for the unpartitioned ones, and
+<data-dir>/openego.duckdb holding one view per table (SQL in sql/). Next to the tables:
+`_manifests/source=<id>/shard=<kkk>/manifest.json` (the native files a shard read) and
+`_shards.json` (the shard count each source was ingested with).
+
+Every write goes to a temporary folder first and is swapped in by rename, so an interrupted run
+leaves the previous partition intact. `publish` swaps several tables' folders of one shard as one
+step (a journal makes it all-or-nothing even across a crash) and touches no other shard's files;
+the catalog is built in a temporary file and renamed into place, so it is never a lock that
+writers share: a process holding the old catalog open keeps reading it.
 """
 
 from __future__ import annotations
@@ -25,8 +31,10 @@ from pathlib import Path
 import duckdb
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from openego_assets import shards
 from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.atomic import atomic_path, replace_dir
 from openego_assets.recording import HandFrames
@@ -53,6 +61,10 @@ TABLE_PARQUET_OPTIONS = {
 }
 
 
+# The tables one ingest shard writes: partitioned by source and shard (the rest by source only).
+SHARDED: frozenset[str] = frozenset({"recordings", "hand_frames", "primitives", "quarantine", "splits"})
+
+
 def warehouse_dir(data_dir: str | Path) -> Path:
     return Path(data_dir) / "warehouse"
 
@@ -64,7 +76,48 @@ def table_dir(data_dir: str | Path, table: str) -> Path:
 
 
 def partition_dir(data_dir: str | Path, table: str, source: str) -> Path:
+    """A source's folder of a table (for a sharded table: the folder of its shard folders)."""
     return table_dir(data_dir, table) / f"source={source}"
+
+
+def shard_name(shard: int) -> str:
+    return f"shard={shard:03d}"
+
+
+def shard_dir(data_dir: str | Path, table: str, source: str, shard: int) -> Path:
+    if table not in SHARDED:
+        raise ValueError(f"table {table} is not sharded")
+    return partition_dir(data_dir, table, source) / shard_name(shard)
+
+
+def _part_glob(table: str) -> str:
+    """The part files of a table below its folder."""
+    if table in UNPARTITIONED:
+        return "*.parquet"
+    return "source=*/shard=*/*.parquet" if table in SHARDED else "source=*/*.parquet"
+
+
+def table_files(
+    data_dir: str | Path, table: str, source: str | None = None, shard: int | None = None
+) -> list[Path]:
+    """The part files of a table (of one source, of one shard), sorted by path."""
+    base = table_dir(data_dir, table)
+    if source is None:
+        return sorted(base.glob(_part_glob(table)))
+    d = partition_dir(data_dir, table, source)
+    if table not in SHARDED:
+        return sorted(d.glob("*.parquet"))
+    return sorted(d.glob(f"{shard_name(shard)}/*.parquet" if shard is not None else "shard=*/*.parquet"))
+
+
+def manifest_path(data_dir: str | Path, source: str, shard: int) -> Path:
+    """Where a shard's manifest (the native files its last publish read) lives."""
+    return warehouse_dir(data_dir) / "_manifests" / f"source={source}" / shard_name(shard) / "manifest.json"
+
+
+def read_manifest(data_dir: str | Path, source: str, shard: int) -> dict | None:
+    path = manifest_path(data_dir, source, shard)
+    return json.loads(path.read_text()) if path.exists() else None
 
 
 def catalog_path(data_dir: str | Path) -> Path:
@@ -72,20 +125,38 @@ def catalog_path(data_dir: str | Path) -> Path:
 
 
 class PartitionWriter:
-    """Writes one table partition as numbered part files into a temp folder; `commit` swaps it in."""
+    """Writes one table partition as numbered part files into a temp folder; `commit` swaps it in.
+
+    For a sharded table, `shard` names the one shard folder it replaces; without `shard` it replaces
+    the source's whole folder and files each row under its recording's shard (`shards.recording_shard`),
+    which is what writers of a whole source (tests, benches, the sample warehouses) want."""
 
     def __init__(
-        self, data_dir: str | Path, table: str, source: str | None, *, row_group_size: int | None = None
+        self,
+        data_dir: str | Path,
+        table: str,
+        source: str | None,
+        *,
+        shard: int | None = None,
+        row_group_size: int | None = None,
     ):
         self.schema = TABLES[table]
         self.schema_name = table
         self.parquet_options = TABLE_PARQUET_OPTIONS.get(table, PARQUET_OPTIONS)
         if source is None and table not in UNPARTITIONED:
             raise ValueError(f"table {table} is partitioned by source")
+        if shard is not None and table not in SHARDED:
+            raise ValueError(f"table {table} is not sharded")
         base = table_dir(data_dir, table)
         self.final = base / f"source={source}" if source is not None else base
+        if shard is not None:
+            self.final = self.final / shard_name(shard)
+        # Route rows by recording to shard folders: a whole source of a sharded table.
+        self.routed = table in SHARDED and shard is None
+        self.shard_count = shards.shard_count(source) if source is not None else 1
         base.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = base.parent / f".tmp-{table}-{source}-{uuid.uuid4().hex[:8]}"
+        tag = f"{source}-{shard}" if shard is not None else f"{source}"
+        self.tmp = base.parent / f".tmp-{table}-{tag}-{uuid.uuid4().hex[:8]}"
         self.tmp.mkdir(parents=True)
         self.row_group_size = row_group_size
         self.journaled = False
@@ -94,16 +165,39 @@ class PartitionWriter:
 
     def write(self, table: pa.Table) -> None:
         table = table.select(self.schema.names).cast(self.schema)
+        if self.routed:
+            self._write_routed(table)
+            return
         if table.num_rows == 0 and self.parts > 0:
             return
-        path = self.tmp / f"part-{self.parts:05d}.parquet"
+        self._write_part(self.tmp, table)
+
+    def _write_part(self, folder: Path, table: pa.Table) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"part-{self.parts:05d}.parquet"
         pq.write_table(table, path, row_group_size=self.row_group_size, **self.parquet_options)
         self.parts += 1
         self.rows += table.num_rows
 
+    def _write_routed(self, table: pa.Table) -> None:
+        if table.num_rows == 0:
+            return
+        ids = pc.dictionary_encode(table.column("recording_id")).combine_chunks()
+        of_id = np.array(
+            [shards.shard_of(r, self.shard_count) if r is not None else 0 for r in ids.dictionary.to_pylist()]
+            + [0],  # a row without a recording id (a quarantine entry) goes to shard 0
+            dtype=np.int64,
+        )
+        idx = ids.indices.fill_null(len(of_id) - 1).to_numpy(zero_copy_only=False)
+        row_shard = of_id[idx]
+        for k in np.unique(row_shard):
+            self._write_part(self.tmp / shard_name(int(k)), table.filter(pa.array(row_shard == k)))
+
     def add_file(self, path: Path) -> None:
         """Take a finished Parquet file of this table's schema as the next part, as a hard link
         (a copy across file systems): no decode, no re-encode."""
+        if self.routed:
+            raise ValueError(f"{path}: a whole-source writer of {self.schema_name} routes rows; write them")
         meta = pq.read_metadata(path)
         if not meta.schema.to_arrow_schema().equals(self.schema, check_metadata=False):
             raise ValueError(f"{path}: schema differs from the table's")
@@ -116,7 +210,7 @@ class PartitionWriter:
         self.rows += meta.num_rows
 
     def commit(self) -> int:
-        if self.parts == 0:
+        if self.parts == 0 and not self.routed:
             self.write(self.schema.empty_table())
         self.final.parent.mkdir(parents=True, exist_ok=True)
         replace_dir(self.tmp, self.final)
@@ -174,17 +268,64 @@ def _flock(path: Path, *, blocking: bool = True) -> Iterator[None]:
 
 
 @contextmanager
-def source_lock(data_dir: str | Path, source: str) -> Iterator[None]:
-    """Held for a whole ingest of `source`: a second ingest of it fails at once instead of mixing."""
-    path = warehouse_dir(data_dir) / f".lock-{source}"
+def source_lock(data_dir: str | Path, source: str, shard: int | None = None) -> Iterator[None]:
+    """Held for a whole ingest of one shard of `source` (or a write of the whole source): a second
+    ingest of the same shard fails at once instead of mixing; other shards go on in parallel."""
+    name = f"{source}-{shard:03d}" if shard is not None else source
+    path = warehouse_dir(data_dir) / f".lock-{name}"
+    what = f"{source} shard {shard}" if shard is not None else source
     try:
         with _flock(path, blocking=False):
             yield
     except BlockingIOError:
         raise SourceBusy(
-            f"{path}: another `openego ingest` of {source} into {data_dir} is running; "
+            f"{path}: another `openego ingest` of {what} into {data_dir} is running; "
             "wait for it to finish (or stop it) and run this one again"
         ) from None
+
+
+@contextmanager
+def license_lock(data_dir: str | Path, source: str) -> Iterator[None]:
+    """Serializes writes of a source's license row (every shard's step may write it; they wait)."""
+    with _flock(warehouse_dir(data_dir) / f".lock-license-{source}"):
+        yield
+
+
+class ShardCountChanged(ValueError):
+    """The code's shard count of a source differs from the one its warehouse rows were written with."""
+
+
+def shards_record_path(data_dir: str | Path) -> Path:
+    return warehouse_dir(data_dir) / "_shards.json"
+
+
+def recorded_shard_counts(data_dir: str | Path) -> dict[str, int]:
+    path = shards_record_path(data_dir)
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def check_shard_count(data_dir: str | Path, source: str, count: int) -> None:
+    """Record `count` as the source's shard count on first use; fail loudly if it ever changes.
+
+    A changed count would file the same recording under another shard, leaving its old rows in the
+    old one; re-sharding means re-ingesting the whole source."""
+    path = shards_record_path(data_dir)
+    with _flock(path.with_name(".lock-shards")):
+        counts = recorded_shard_counts(data_dir)
+        have = counts.get(source)
+        if have is None:
+            counts[source] = count
+            with atomic_path(path) as tmp:
+                tmp.write_text(json.dumps(counts, indent=1, sort_keys=True) + "\n")
+        elif have != count:
+            raise ShardCountChanged(
+                f"{path}: {source} was ingested into {have} shards but the code now splits it into "
+                f"{count} (openego_assets/shards.py SHARD_COUNTS); to re-shard, delete the source's rows "
+                f"(rm -r {warehouse_dir(data_dir)}/*/source={source} "
+                f'{warehouse_dir(data_dir)}/_manifests/source={source}), remove "{source}" from '
+                f"{path.name}, and ingest all of its shards again (`openego ingest --source {source} "
+                "--root ...`); or keep the count at the recorded one"
+            )
 
 
 @contextmanager
@@ -207,34 +348,48 @@ def signals_deferred() -> Iterator[None]:
             signal.raise_signal(first)  # the handler that was in place before decides what happens
 
 
-def _journal_path(data_dir: str | Path, source: str) -> Path:
-    return warehouse_dir(data_dir) / f".publish-{source}.json"
+def _journal_path(data_dir: str | Path, name: str) -> Path:
+    return warehouse_dir(data_dir) / f".publish-{name}.json"
 
 
 def _apply_journal(journal: Path) -> None:
-    """Finish a publish whose journal was written: every temp folder becomes its partition.
+    """Finish a publish whose journal was written: every temp folder becomes its partition, and a
+    move without a temp folder ("" : a shard left with no rows) removes the partition.
 
     Idempotent: a move already done is skipped, so a crash during recovery is recovered too."""
     moves = json.loads(journal.read_text())["moves"]
     for tmp, final, old in moves:
-        tmp, final, old = Path(tmp), Path(final), Path(old)
-        if not tmp.exists():
+        final_p, old_p = Path(final), Path(old)
+        if not tmp:
+            if final_p.exists() and not old_p.exists():
+                os.rename(final_p, old_p)
+            continue
+        tmp_p = Path(tmp)
+        if not tmp_p.exists():
             continue  # moved in already
-        final.parent.mkdir(parents=True, exist_ok=True)
-        if final.exists() and not old.exists():
-            os.rename(final, old)
-        os.rename(tmp, final)
+        final_p.parent.mkdir(parents=True, exist_ok=True)
+        if final_p.exists() and not old_p.exists():
+            os.rename(final_p, old_p)
+        os.rename(tmp_p, final_p)
     journal.unlink()
     for _, _, old in moves:
         shutil.rmtree(old, ignore_errors=True)
 
 
 def recover(data_dir: str | Path, source: str | None = None) -> list[str]:
-    """Complete publishes that a killed process left half done (all of them, or one source's)."""
+    """Complete publishes that a killed process left half done (all of them, or one source's
+    shards). Returns the names of the journals completed (<source>-<kkk>, or <source>)."""
     base = warehouse_dir(data_dir)
     done = []
-    pattern = f".publish-{source}.json" if source else ".publish-*.json"
-    for journal in sorted(base.glob(pattern)) if base.exists() else []:
+    journals: list[Path] = []
+    if base.exists():
+        if source:
+            journals = sorted(base.glob(f".publish-{source}.json")) + sorted(
+                base.glob(f".publish-{source}-*.json")
+            )
+        else:
+            journals = sorted(base.glob(".publish-*.json"))
+    for journal in journals:
         name = journal.name[len(".publish-") : -len(".json")]
         with _flock(base / f".journal-{name}"):
             if journal.exists():
@@ -243,25 +398,43 @@ def recover(data_dir: str | Path, source: str | None = None) -> list[str]:
     return done
 
 
-def publish(data_dir: str | Path, source: str, writers: list[PartitionWriter]) -> dict[str, int]:
-    """Swap in one source's finished partitions of several tables as one step.
+def publish(
+    data_dir: str | Path,
+    source: str,
+    writers: list[PartitionWriter],
+    *,
+    shard: int | None = None,
+    extra: Iterable[tuple[Path, Path]] = (),
+) -> dict[str, int]:
+    """Swap in one shard's (or source's) finished partitions of several tables as one step.
 
-    Every writer's temp folder is complete before this is called. A journal naming the moves is
-    written first (fsynced), then the renames run with SIGINT/SIGTERM deferred; a process killed
-    anyway is completed by `recover`, which every later publish and catalog refresh runs first.
-    Readers therefore see each source wholly old or wholly new, never a mix of its tables."""
+    Every writer's temp folder is complete before this is called; `extra` are more (temp folder,
+    final folder) pairs to swap with them (the shard's manifest). With `shard`, a writer that holds
+    no rows removes that shard's folder of its table instead of leaving an empty file. A journal
+    naming the moves is written first (fsynced), then the renames run with SIGINT/SIGTERM
+    deferred; a process killed anyway is completed by `recover`, which every later publish and
+    catalog refresh runs first. Readers therefore see each shard wholly old or wholly new, never a
+    mix of its tables, and no other shard's files are touched."""
     base = warehouse_dir(data_dir)
     moves = []
     for w in writers:
+        old = w.final.with_name(f".old-{w.final.name}-{uuid.uuid4().hex[:8]}")
+        if shard is not None and w.rows == 0:
+            shutil.rmtree(w.tmp, ignore_errors=True)
+            moves.append(["", str(w.final), str(old)])
+            continue
         if w.parts == 0:
             w.write(w.schema.empty_table())
-        old = w.final.with_name(f".old-{w.final.name}-{uuid.uuid4().hex[:8]}")
         moves.append([str(w.tmp), str(w.final), str(old)])
-    journal = _journal_path(data_dir, source)
-    with signals_deferred(), _flock(base / f".journal-{source}"):
+    for tmp_dir, final in extra:
+        old = final.with_name(f".old-{final.name}-{uuid.uuid4().hex[:8]}")
+        moves.append([str(tmp_dir), str(final), str(old)])
+    name = f"{source}-{shard:03d}" if shard is not None else source
+    journal = _journal_path(data_dir, name)
+    with signals_deferred(), _flock(base / f".journal-{name}"):
         tmp = journal.with_name(journal.name + f".tmp-{uuid.uuid4().hex[:8]}")
         with open(tmp, "w") as f:
-            json.dump({"source": source, "moves": moves}, f)
+            json.dump({"source": source, "shard": shard, "moves": moves}, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, journal)
@@ -271,21 +444,21 @@ def publish(data_dir: str | Path, source: str, writers: list[PartitionWriter]) -
     return {w.schema_name: w.rows for w in writers}
 
 
-def read_table(data_dir: str | Path, table: str, sources: Iterable[str] | None = None) -> pa.Table:
-    """Read a warehouse table (all partitions, or those of `sources`) with the canonical schema."""
-    base = table_dir(data_dir, table)
+def read_table(
+    data_dir: str | Path,
+    table: str,
+    sources: Iterable[str] | None = None,
+    *,
+    shard: int | None = None,
+) -> pa.Table:
+    """Read a warehouse table (all partitions, those of `sources`, or one shard of them) with the
+    canonical schema."""
     schema = TABLES[table]
-    if table in UNPARTITIONED:
-        files = sorted(base.glob("*.parquet"))
-        parts = [pq.read_table(f, schema=schema) for f in files]
+    if table in UNPARTITIONED or sources is None:
+        files = table_files(data_dir, table)
     else:
-        wanted = set(sources) if sources is not None else None
-        parts = []
-        for d in sorted(base.glob("source=*")):
-            src = d.name.split("=", 1)[1]
-            if wanted is not None and src not in wanted:
-                continue
-            parts += [pq.read_table(f, schema=schema) for f in sorted(d.glob("*.parquet"))]
+        files = [f for src in sorted(set(sources)) for f in table_files(data_dir, table, src, shard)]
+    parts = [pq.read_table(f, schema=schema) for f in files]
     return pa.concat_tables(parts) if parts else schema.empty_table()
 
 
@@ -375,15 +548,15 @@ def _empty_file(data_dir: str | Path, table: str) -> Path:
 def view_source_sql(data_dir: str | Path, table: str) -> str:
     """The FROM clause of a table's view: its Parquet files by absolute path, or an empty file."""
     base = table_dir(data_dir, table).resolve()
+    glob = f"{base}/{_part_glob(table)}"
     if table in UNPARTITIONED:
-        has = any(base.glob("*.parquet"))
-        glob = f"{base}/*.parquet"
         opts = ""
+    elif table in SHARDED:
+        # shard=<kkk> is a folder only; the views select their columns by name, so it never shows.
+        opts = ", hive_partitioning = true, hive_types = {'source': VARCHAR, 'shard': VARCHAR}"
     else:
-        has = any(base.glob("source=*/*.parquet"))
-        glob = f"{base}/source=*/*.parquet"
         opts = ", hive_partitioning = true, hive_types = {'source': VARCHAR}"
-    if not has:
+    if not any(base.glob(_part_glob(table))):
         return f"read_parquet('{_empty_file(data_dir, table).resolve()}')"
     if "source" in TABLES[table].names:
         opts = ""  # the column is in the files; the folder name only mirrors it

@@ -89,6 +89,8 @@ class OpenEgoResource(ConfigurableResource):
     # Above this fraction of a source's recordings quarantined, its ingest fails and publishes
     # nothing. None: the setting (OPENEGO_MAX_QUARANTINE_FRACTION, default 0.5).
     max_quarantine_fraction: float | None = None
+    # Re-read every shard of the run even where its manifest says nothing changed.
+    force: bool = False
 
     def settings(self) -> Settings:
         return Settings.load(config=self.config_path, data_dir=self.data_dir)

@@ -3,13 +3,22 @@ persistent Dagster instance under <data-dir>/dagster_home so the UI shows the ru
 
 from __future__ import annotations
 
+import math
+import multiprocessing
 import os
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
 from dagster import DagsterExecutionInterruptedError, DagsterInstance, materialize
 
 from orchestration.assets.ingestion import INGESTION_ASSETS
+from orchestration.partitions import (
+    MAX_SHARDS_PER_RUN,
+    POOLS_OF_SOURCES,
+    parse_partition_key,
+    partition_keys,
+)
 from orchestration.resources import CONFIG_FILE, OpenEgoResource
 
 DAGSTER_YAML = """# Local instance for the demo; docker-compose.yml uses Postgres instead (deploy/dagster.yaml).
@@ -92,6 +101,80 @@ def root_cause(exc: BaseException) -> BaseException:
     return user if isinstance(user, BaseException) else best
 
 
+def shard_runs(source: str, shards: Iterable[int] | None = None, workers: int = 1) -> list[list[str]]:
+    """A source's shard keys cut into runs: contiguous ranges of at most MAX_SHARDS_PER_RUN (the
+    backfill policy's), and at least `workers` of them so that each worker has one."""
+    keys = partition_keys(source)
+    if shards is not None:
+        wanted = set(shards)
+        keys = [k for k in keys if parse_partition_key(k)[1] in wanted]
+    if not keys:
+        return []
+    n_runs = max(math.ceil(len(keys) / MAX_SHARDS_PER_RUN), min(max(workers, 1), len(keys)))
+    size = math.ceil(len(keys) / n_runs)
+    # A run is a key range, so split only where the wanted keys are contiguous in the definition.
+    runs: list[list[str]] = []
+    all_keys = partition_keys(source)
+    for key in keys:
+        if runs and len(runs[-1]) < size and all_keys.index(key) == all_keys.index(runs[-1][-1]) + 1:
+            runs[-1].append(key)
+        else:
+            runs.append([key])
+    return runs
+
+
+def _run_tags(source: str, keys: list[str]) -> dict[str, str]:
+    tags = {"openego/source": source, "openego/pool": POOLS_OF_SOURCES.get(source, "pose")}
+    if len(keys) == 1:
+        return tags
+    return {
+        **tags,
+        "dagster/asset_partition_range_start": keys[0],
+        "dagster/asset_partition_range_end": keys[-1],
+    }
+
+
+def _materialize_run(
+    data_dir: str,
+    source: str,
+    keys: list[str],
+    max_quarantine_fraction: float | None,
+    log_level: str,
+    raise_on_error: bool,
+    force: bool,
+    instance: DagsterInstance | None = None,
+) -> bool:
+    """One Dagster run of the ingestion assets over `keys` (one shard, or a range of one source)."""
+    resource = OpenEgoResource(
+        config_path=str(Path(data_dir) / CONFIG_FILE),
+        data_dir=str(data_dir),
+        max_quarantine_fraction=max_quarantine_fraction,
+        force=force,
+    )
+    result = materialize(
+        INGESTION_ASSETS,
+        partition_key=keys[0] if len(keys) == 1 else None,
+        resources={"openego": resource},
+        instance=instance or local_instance(data_dir),
+        raise_on_error=raise_on_error,
+        tags=_run_tags(source, keys),
+        run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
+    )
+    return result.success
+
+
+def _run_in_worker(*args) -> tuple[bool, str | None]:
+    """`_materialize_run` in a worker process: the outcome and a one-line cause, never an exception
+    that cannot be pickled."""
+    try:
+        return _materialize_run(*args), None
+    except BaseException as e:  # noqa: BLE001 - reported to the parent, which raises
+        cause = root_cause(e)
+        if isinstance(cause, KeyboardInterrupt):
+            return False, "interrupted"
+        return False, _one_line(cause)
+
+
 def materialize_sources(
     data_dir: str | Path,
     sources: Iterable[str],
@@ -102,49 +185,140 @@ def materialize_sources(
     raise_on_error: bool = True,
     log_level: str = "WARNING",
     max_quarantine_fraction: float | None = None,
+    shards: Iterable[int] | None = None,
+    workers: int = 1,
+    detection_workers: int = 1,
+    force: bool = False,
 ) -> dict[str, bool]:
-    """Run the ingestion assets for each source partition; the config is <data-dir>/openego.yaml.
+    """Run the ingestion assets over every shard of each source (or the shards `shards`); the
+    config is <data-dir>/openego.yaml.
+
+    A source's shards run as key-range runs (`shard_runs`). With `workers` 1 they run one after
+    another in this process; with more, in that many worker processes (each run one Dagster run on
+    the same instance), at most `detection_workers` of them at once for the sources whose reader
+    runs hand detection (the `detection` pool; the rest are `pose`).
 
     With raise_on_error, the first failing source raises MaterializationFailed (its cause one line,
     the original error chained, never a cycle) and SIGINT/SIGTERM raise Interrupted; both name the
     sources published before. `max_quarantine_fraction` None: the setting's."""
     data_dir = Path(data_dir)
-    resource = OpenEgoResource(
-        config_path=str(data_dir / CONFIG_FILE),
-        data_dir=str(data_dir),
-        max_quarantine_fraction=max_quarantine_fraction,
-    )
     instance = instance or local_instance(data_dir)
     out: dict[str, bool] = {}
     published: list[str] = []
+    sources = list(sources)
+    if workers > 1:
+        return _materialize_parallel(
+            data_dir,
+            sources,
+            on_source=on_source,
+            on_published=on_published,
+            raise_on_error=raise_on_error,
+            log_level=log_level,
+            max_quarantine_fraction=max_quarantine_fraction,
+            shards=shards,
+            workers=workers,
+            detection_workers=detection_workers,
+            force=force,
+        )
     for source in sources:
         if on_source:
             on_source(source)
-        try:
-            result = materialize(
-                INGESTION_ASSETS,
-                partition_key=source,
-                resources={"openego": resource},
-                instance=instance,
-                raise_on_error=raise_on_error,
-                tags={"openego/source": source},
-                run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
-            )
-        except (KeyboardInterrupt, DagsterExecutionInterruptedError) as e:
-            break_cycles(e)
-            raise Interrupted(source, published) from None
-        except Exception as e:
-            cause = root_cause(e)
-            if isinstance(cause, KeyboardInterrupt):
+        ok = True
+        for keys in shard_runs(source, shards):
+            try:
+                ok = _materialize_run(
+                    str(data_dir),
+                    source,
+                    keys,
+                    max_quarantine_fraction,
+                    log_level,
+                    raise_on_error,
+                    force,
+                    instance,
+                )
+            except (KeyboardInterrupt, DagsterExecutionInterruptedError) as e:
+                break_cycles(e)
                 raise Interrupted(source, published) from None
-            raise MaterializationFailed(source, _one_line(cause), published) from cause
-        out[source] = result.success
-        if result.success:
+            except Exception as e:
+                cause = root_cause(e)
+                if isinstance(cause, KeyboardInterrupt):
+                    raise Interrupted(source, published) from None
+                raise MaterializationFailed(source, _one_line(cause), published) from cause
+            if not ok:
+                break
+        out[source] = ok
+        if ok:
             published.append(source)
             if on_published:
                 on_published(source)
         elif raise_on_error:
             raise MaterializationFailed(source, "the run failed; see it in the Dagster UI", published)
+    return out
+
+
+def _materialize_parallel(
+    data_dir: Path,
+    sources: list[str],
+    *,
+    on_source: Callable[[str], None] | None,
+    on_published: Callable[[str], None] | None,
+    raise_on_error: bool,
+    log_level: str,
+    max_quarantine_fraction: float | None,
+    shards: Iterable[int] | None,
+    workers: int,
+    detection_workers: int,
+    force: bool,
+) -> dict[str, bool]:
+    """`materialize_sources` with the runs in worker processes: one pool per concurrency pool."""
+    shard_list = list(shards) if shards is not None else None
+    ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked Dagster state
+    sizes = {"pose": workers, "detection": max(1, min(workers, detection_workers))}
+    pools = {name: ProcessPoolExecutor(max_workers=n, mp_context=ctx) for name, n in sizes.items()}
+    futures: dict[str, list[Future]] = {}
+    out: dict[str, bool] = {}
+    published: list[str] = []
+    try:
+        for source in sources:
+            if on_source:
+                on_source(source)
+            pool = pools[POOLS_OF_SOURCES.get(source, "pose")]
+            futures[source] = [
+                pool.submit(
+                    _run_in_worker,
+                    str(data_dir),
+                    source,
+                    keys,
+                    max_quarantine_fraction,
+                    log_level,
+                    raise_on_error,
+                    force,
+                )
+                for keys in shard_runs(source, shard_list, workers)
+            ]
+        failed: tuple[str, str] | None = None
+        for source in sources:
+            outcomes = [f.result() for f in futures[source]]
+            out[source] = all(ok for ok, _ in outcomes)
+            if out[source]:
+                published.append(source)
+                if on_published:
+                    on_published(source)
+            elif failed is None:
+                failed = (source, next((c for ok, c in outcomes if c), "the run failed; see the Dagster UI"))
+    except KeyboardInterrupt:
+        for pool in pools.values():
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise Interrupted(
+            sources[len(published)] if len(published) < len(sources) else "", published
+        ) from None
+    finally:
+        for pool in pools.values():
+            pool.shutdown(wait=True, cancel_futures=True)
+    if failed is not None and raise_on_error:
+        if failed[1] == "interrupted":
+            raise Interrupted(failed[0], published)
+        raise MaterializationFailed(failed[0], failed[1], [s for s in published if s != failed[0]])
     return out
 
 

@@ -30,6 +30,8 @@ YAML_KEYS: dict[str, str] = {
     "model_dir": "model_dir",
     "mano_model_dir": "mano_dir",
     "max_quarantine_fraction": "max_quarantine_fraction",
+    "ingest_workers": "ingest_workers",
+    "detection_workers": "detection_workers",
     "api": "api",
 }
 
@@ -52,6 +54,14 @@ class Settings(BaseSettings):
         ge=0.0,
         le=1.0,
         description="above this fraction of a source's recordings quarantined, its ingest fails",
+    )
+    ingest_workers: int = Field(
+        default=1, ge=1, description="processes running shard runs at once (`openego ingest --workers`)"
+    )
+    detection_workers: int = Field(
+        default=1,
+        ge=1,
+        description="of those, at most this many for sources whose reader runs hand detection",
     )
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)

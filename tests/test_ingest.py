@@ -22,7 +22,10 @@ def _source_state(data_dir, source):
 
 def _source_bytes(data_dir, source):
     return {
-        t: {p.name: p.read_bytes() for p in warehouse.partition_dir(data_dir, t, source).glob("*.parquet")}
+        t: {
+            str(p.relative_to(warehouse.table_dir(data_dir, t))): p.read_bytes()
+            for p in warehouse.table_files(data_dir, t, source)
+        }
         for t in ingest.SOURCE_TABLES
     }
 
@@ -71,7 +74,7 @@ def test_interrupted_ingest_leaves_the_previous_warehouse_intact(release_copy, t
     roots = [SourceRoot(reader="openego_release", root=str(root))]
     _ingest_all(data_dir, "egodex", roots)
     part = warehouse.partition_dir(data_dir, "hand_frames", "egodex")
-    before = {p.name: p.read_bytes() for p in part.glob("*.parquet")}
+    before = {str(p.relative_to(part)): p.read_bytes() for p in part.rglob("*.parquet")}
     state_before = _source_bytes(data_dir, "egodex")
     calls = {"n": 0}
     real_read = OpenEgoReleaseReader.read
@@ -84,8 +87,8 @@ def test_interrupted_ingest_leaves_the_previous_warehouse_intact(release_copy, t
 
     monkeypatch.setattr(OpenEgoReleaseReader, "read", dying_read)
     with pytest.raises(KeyboardInterrupt):
-        ingest.ingest_source(data_dir, "egodex", roots)
-    assert {p.name: p.read_bytes() for p in part.glob("*.parquet")} == before
+        ingest.ingest_source(data_dir, "egodex", roots, force=True)  # unchanged files: force a read
+    assert {str(p.relative_to(part)): p.read_bytes() for p in part.rglob("*.parquet")} == before
     assert _source_bytes(data_dir, "egodex") == state_before
     leftovers = [p for p in (data_dir / "warehouse").iterdir() if p.name.startswith((".tmp", ".old"))]
     assert leftovers == []
@@ -115,7 +118,7 @@ def test_a_publish_killed_half_way_is_completed_by_the_next_run(release_copy, tm
     with pytest.raises(SystemExit):
         ingest.ingest_source(data_dir, "hocap", roots)
     monkeypatch.setattr(warehouse.os, "rename", real_rename)
-    assert list((data_dir / "warehouse").glob(".publish-hocap.json"))  # the journal survived the crash
+    assert list((data_dir / "warehouse").glob(".publish-hocap-000.json"))  # the journal survived the crash
     warehouse.refresh_catalog(data_dir)  # recovers first
     new = _source_state(data_dir, "hocap")
     assert new["recordings"].num_rows == old["recordings"].num_rows - 1
@@ -145,7 +148,7 @@ def test_hand_frames_sorted_with_row_group_statistics(release_copy, tmp_path):
     root, truth = release_copy
     data_dir = tmp_path / "wh"
     _ingest_all(data_dir, "holoassist", [SourceRoot(reader="openego_release", root=str(root))])
-    files = list(warehouse.partition_dir(data_dir, "hand_frames", "holoassist").glob("*.parquet"))
+    files = warehouse.table_files(data_dir, "hand_frames", "holoassist")
     t = pq.read_table(files[0])
     keys = list(zip(t.column("recording_id").to_pylist(), t.column("frame_index").to_pylist(), strict=True))
     assert keys == sorted(keys)

@@ -97,6 +97,7 @@ def test_a_reader_bug_fails_the_step_fast_with_a_one_line_cause_and_publishes_no
         str(tmp_path / "root"),
         "--data-dir",
         str(data_dir),
+        "--force",  # the files did not change: only a forced re-read reaches the broken reader
         python_prelude=prelude,
     )
     assert p.returncode == 1, p.stderr[-2000:]
@@ -194,7 +195,7 @@ def test_a_corrupt_shared_file_fails_the_source_once_and_others_still_ingest(
 
     monkeypatch.setattr(OpenEgoReleaseReader, "read", read)
     with pytest.raises(ingest.IngestError) as e:
-        ingest.ingest_source(data_dir, "holoassist", roots)
+        ingest.ingest_source(data_dir, "holoassist", roots, force=True)  # same files: force a re-read
     assert "data-annotation-trainval-v1_1.json" in str(e.value) and "JSON does not parse" in str(e.value)
     assert _state(data_dir, "holoassist") == before
     assert warehouse.read_table(data_dir, "quarantine", ["holoassist"]).num_rows == 0  # no row per recording

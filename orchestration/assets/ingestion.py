@@ -1,9 +1,17 @@
-"""One read pass per source partition (`ingest_source`: recordings, hand frames, primitives,
-quarantine as one multi-asset), then the license manifest and splits assets."""
+"""One read pass per (source, shard) partition (`ingest_source`: recordings, hand frames,
+primitives, quarantine as one multi-asset), then the license manifest and splits assets.
 
+A run may hold a range of shards (a backfill under `shard_backfill`): each step then handles its
+shards one after another, and a shard whose native files did not change is skipped without a read
+(its key is listed under `skipped` in the materialization's metadata)."""
+
+import hashlib
 import json
+from collections import defaultdict
+from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 from dagster import (
     AssetCheckResult,
@@ -12,6 +20,7 @@ from dagster import (
     AssetExecutionContext,
     AssetKey,
     AssetSpec,
+    DataVersion,
     MaterializeResult,
     MetadataValue,
     asset,
@@ -19,8 +28,9 @@ from dagster import (
 )
 
 from openego_assets import ingest, quality, warehouse
-from orchestration.partitions import source_partitions
+from orchestration.partitions import parse_partition_key, partition_key, shard_backfill, shard_partitions
 from orchestration.resources import OpenEgoResource
+from schemas.tables import TABLES
 
 GROUP = "ingestion"
 
@@ -81,9 +91,79 @@ INGESTION_CHECK_SPECS = [
 ]
 
 
+def _shards_by_source(context: AssetExecutionContext) -> dict[str, list[int]]:
+    """The run's partitions (one key, or a backfill's range) as shards per source."""
+    out: dict[str, list[int]] = defaultdict(list)
+    for key in context.partition_keys:
+        source, shard = parse_partition_key(key)
+        out[source].append(shard)
+    return dict(out)
+
+
+def _digest(parts: list[str]) -> str:
+    return hashlib.blake2b("|".join(parts).encode(), digest_size=16).hexdigest()
+
+
+@dataclass
+class _RunOutcome:
+    """What one step did over its shards: the ingest results, and the rows of the shards it read."""
+
+    results: list[ingest.StageResult]
+    read: list[str]
+    skipped: list[str]
+    roots: list
+    data_version: DataVersion
+
+
+def _ingest_shards(context: AssetExecutionContext, openego: OpenEgoResource) -> _RunOutcome:
+    cfg = openego.platform_config()
+    results, read, skipped, roots_all, digests = [], [], [], [], []
+    for source, shard_list in _shards_by_source(context).items():
+        roots = openego.reader_roots(source)
+        roots_all += roots
+        if not roots:
+            context.log.warning(f"no roots configured for {source}: its partitions will be empty")
+        count = 0
+
+        def progress(rid: str, source: str = source) -> None:
+            nonlocal count
+            count += 1
+            if count % 50 == 0:
+                context.log.info(f"{source}: {count} recordings read (last {rid})")
+
+        res = ingest.ingest_source(
+            cfg.data_dir,
+            source,
+            roots,
+            progress,
+            config=cfg,
+            max_quarantine_fraction=openego.quarantine_limit(),
+            config_file=openego.config_file(),
+            shards_wanted=shard_list,
+            force=openego.force,
+        )
+        results.append(res)
+        for k in sorted(res.shards):
+            (skipped if res.shards[k] == "skipped" else read).append(partition_key(source, k))
+            digests.append(f"{partition_key(source, k)}={res.digests[k]}")
+    warehouse.refresh_catalog(cfg.data_dir)
+    return _RunOutcome(results, read, skipped, roots_all, DataVersion(_digest(digests)))
+
+
+def _read_shards(data_dir, table: str, keys: list[str]):
+    """The rows of the shards `keys` only (the checks look at what this run published)."""
+    parts = []
+    for key in keys:
+        source, shard = parse_partition_key(key)
+        parts.append(warehouse.read_table(data_dir, table, [source], shard=shard))
+    return pa.concat_tables(parts) if parts else TABLES[table].empty_table()
+
+
 @multi_asset(
     name="ingest_source",
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
+    pool="ingest",
     specs=[
         AssetSpec(
             RAW_RECORDINGS,
@@ -116,36 +196,29 @@ INGESTION_CHECK_SPECS = [
 )
 def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     cfg = openego.platform_config()
-    source = context.partition_key
-    roots = openego.reader_roots(source)
-    if not roots:
-        context.log.warning(f"no roots configured for {source}: its partitions will be empty")
-    count = 0
-
-    def progress(rid: str) -> None:
-        nonlocal count
-        count += 1
-        if count % 50 == 0:
-            context.log.info(f"{source}: {count} recordings read (last {rid})")
-
-    res = ingest.ingest_source(
-        cfg.data_dir,
-        source,
-        roots,
-        progress,
-        config=cfg,
-        max_quarantine_fraction=openego.quarantine_limit(),
-        config_file=openego.config_file(),
-    )
-    warehouse.refresh_catalog(cfg.data_dir)
-    recs = warehouse.read_table(cfg.data_dir, "recordings", [source])
-    frames = warehouse.read_table(cfg.data_dir, "hand_frames", [source])
-    prims = warehouse.read_table(cfg.data_dir, "primitives", [source])
+    run = _ingest_shards(context, openego)
+    recs = _read_shards(cfg.data_dir, "recordings", run.read)
+    frames = _read_shards(cfg.data_dir, "hand_frames", run.read)
+    prims = _read_shards(cfg.data_dir, "primitives", run.read)
+    res = ingest.StageResult(",".join(r.source for r in run.results))
+    for r in run.results:
+        res.recordings += r.recordings
+        res.quarantined += r.quarantined
+        for name, n in r.readers.items():
+            res.readers[name] = res.readers.get(name, 0) + n
+    roots = run.roots
+    shard_meta = {
+        "shards_read": MetadataValue.json(run.read),
+        "skipped": MetadataValue.json(run.skipped),
+        "all_skipped": bool(run.skipped) and not run.read,
+    }
     total = res.recordings + len(res.quarantined)
     limit = openego.quarantine_limit()
     yield MaterializeResult(
         asset_key=RAW_RECORDINGS,
+        data_version=run.data_version,
         metadata={
+            **shard_meta,
             "recordings": res.recordings,
             "roots": MetadataValue.json([r.model_dump() for r in roots]),
             "readers": MetadataValue.json(res.readers),
@@ -159,7 +232,8 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
     yield MaterializeResult(
         asset_key=HAND_FRAMES,
-        metadata=_frames_metadata(cfg.data_dir, source, frames),
+        data_version=run.data_version,
+        metadata={**shard_meta, **_frames_metadata(cfg.data_dir, run.read, frames)},
         check_results=[
             _check(
                 "visible_joints_finite", quality.check_visible_joints_finite(frames), asset_key=HAND_FRAMES
@@ -171,15 +245,18 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             ),
             _check(
                 "bone_lengths_stable",
-                quality.check_bone_lengths_stable(frames, source),
-                AssetCheckSeverity.ERROR if quality.bone_check_is_error(source) else AssetCheckSeverity.WARN,
+                quality.check_bone_lengths_stable(frames, run.results[0].source if run.results else ""),
+                AssetCheckSeverity.ERROR
+                if any(quality.bone_check_is_error(r.source) for r in run.results)
+                else AssetCheckSeverity.WARN,
                 asset_key=HAND_FRAMES,
             ),
         ],
     )
     yield MaterializeResult(
         asset_key=PRIMITIVES,
-        metadata=_primitives_metadata(prims),
+        data_version=run.data_version,
+        metadata={**shard_meta, **_primitives_metadata(prims)},
         check_results=[
             _check(
                 "primitives_inside_recording",
@@ -190,7 +267,9 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
     yield MaterializeResult(
         asset_key=QUARANTINE,
+        data_version=run.data_version,
         metadata={
+            **shard_meta,
             "quarantined": len(res.quarantined),
             "of_recordings": total,
             "quarantine_reasons": _md_table([{"file": q.file, "reason": q.reason} for q in res.quarantined]),
@@ -209,7 +288,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
 
 
-def _frames_metadata(data_dir, source: str, t) -> dict:
+def _frames_metadata(data_dir, keys: list[str], t) -> dict:
     rows = t.num_rows
     f = warehouse.hand_frames_from_arrow(t)
     coverage = {
@@ -225,7 +304,9 @@ def _frames_metadata(data_dir, source: str, t) -> dict:
         "right_wrist_mean_m": MetadataValue.json(
             [round(float(x), 4) for x in wrist.mean(0)] if len(wrist) else []
         ),
-        "path": MetadataValue.path(str(warehouse.partition_dir(data_dir, "hand_frames", source))),
+        "paths": MetadataValue.json(
+            [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
+        ),
     }
 
 
@@ -245,38 +326,48 @@ def _primitives_metadata(t) -> dict:
 
 @asset(
     group_name=GROUP,
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
     deps=[RAW_RECORDINGS],
     check_specs=[AssetCheckSpec("every_source_licensed", asset="license_manifest")],
     description="The source's license: id, URL, attribution, commercial use, derivatives, redistribution.",
 )
 def license_manifest(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
-    source = context.partition_key
-    ingest.write_license_manifest(cfg.data_dir, source)
+    sources = sorted(_shards_by_source(context))
+    for source in sources:
+        ingest.write_license_manifest(cfg.data_dir, source)  # rewritten only if it changed
     warehouse.refresh_catalog(cfg.data_dir)
     manifest = warehouse.read_table(cfg.data_dir, "license_manifest")
-    recs = warehouse.read_table(cfg.data_dir, "recordings")
-    row = manifest.filter(pc.equal(manifest.column("source"), source)).to_pylist()[0]
+    recs = warehouse.read_table(cfg.data_dir, "recordings", sources)
+    rows = manifest.filter(pc.is_in(manifest.column("source"), pa.array(sources))).to_pylist()
+    meta = {k: (v if not isinstance(v, bool) else bool(v)) for k, v in rows[0].items() if k != "source"}
     return MaterializeResult(
-        metadata={k: (v if not isinstance(v, bool) else bool(v)) for k, v in row.items() if k != "source"},
+        metadata={**meta, "sources": MetadataValue.json(sources)},
         check_results=[_check("every_source_licensed", quality.check_sources_licensed(recs, manifest))],
     )
 
 
 @asset(
     group_name=GROUP,
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
     deps=[RAW_RECORDINGS],
     check_specs=[AssetCheckSpec("splits_disjoint", asset="splits")],
-    description="Deterministic train/held-out split (10% held out by hash of recording id and seed).",
+    description="Deterministic train/held-out split (10% held out by hash of recording id and seed), per "
+    "shard; a shard whose rows and split settings did not change is not read again.",
 )
 def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
-    source = context.partition_key
-    t = ingest.write_splits(cfg.data_dir, source, cfg)
+    recomputed, skipped = [], []
+    for source, shard_list in _shards_by_source(context).items():
+        for shard in shard_list:
+            t = ingest.write_splits(cfg.data_dir, source, cfg, shard)
+            (skipped if t is None else recomputed).append(partition_key(source, shard))
     warehouse.refresh_catalog(cfg.data_dir)
-    recs = warehouse.read_table(cfg.data_dir, "recordings", [source])
+    keys = list(context.partition_keys)
+    t = _read_shards(cfg.data_dir, "splits", keys)
+    recs = _read_shards(cfg.data_dir, "recordings", keys)
     counts = ingest.split_counts(t)
     return MaterializeResult(
         metadata={
@@ -284,6 +375,8 @@ def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> Material
             "heldout": counts.get("heldout", 0),
             "seed": cfg.split_seed,
             "split_by": cfg.split_by,
+            "recomputed": MetadataValue.json(recomputed),
+            "skipped": MetadataValue.json(skipped),
             "config": MetadataValue.json(
                 json.loads(cfg.model_dump_json(include={"heldout_fraction", "split_seed", "split_by"}))
             ),

@@ -242,6 +242,9 @@ def _materialize(
     *,
     max_quarantine_fraction: float | None = None,
     what: str = "ingest",
+    shards: list[int] | None = None,
+    workers: int = 1,
+    force: bool = False,
 ) -> list[str]:
     """Materialize each source; on a failure or an interrupt say which sources were published and exit."""
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -260,17 +263,29 @@ def _materialize(
             def on_source(s: str) -> None:
                 bar.update(task, description=f"materializing ingest_source → licenses → splits [{s}]")
 
-            for s in sources:
-                materialize_sources(
-                    data_dir,
-                    [s],
-                    on_source=on_source,
-                    log_level="CRITICAL",  # a failure is reported once, below, cause first
-                    max_quarantine_fraction=max_quarantine_fraction,
-                )
+            from orchestration.settings import Settings
+
+            settings = Settings.load(data_dir=data_dir)
+
+            def on_published(s: str) -> None:
                 published.append(s)
                 console.print(f"published {s}")
                 bar.advance(task)
+
+            # Source by source in one process; with --workers N all sources' shard runs at once.
+            for group in [[s] for s in sources] if workers <= 1 else [sources]:
+                materialize_sources(
+                    data_dir,
+                    group,
+                    on_source=on_source,
+                    on_published=on_published,
+                    log_level="CRITICAL",  # a failure is reported once, below, cause first
+                    max_quarantine_fraction=max_quarantine_fraction,
+                    shards=shards,
+                    workers=workers,
+                    detection_workers=settings.detection_workers,
+                    force=force,
+                )
     except MaterializationFailed as e:
         rest = [s for s in sources if s not in published]
         _fail(
@@ -323,28 +338,58 @@ def ingest(
     max_quarantine_fraction: Annotated[
         float | None,
         typer.Option(
-            help="Fail (publish nothing) when more than this fraction of a source's recordings is "
-            "quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
+            help="Fail (publish nothing of the shard) when more than this fraction of a shard's "
+            "recordings is quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
         ),
     ] = None,
+    shard: Annotated[
+        list[int] | None,
+        typer.Option(help="Ingest only this shard of the source (repeatable) [default: all its shards]."),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Worker processes running shard runs at once (1: in this process) "
+            "[default: $OPENEGO_INGEST_WORKERS or 1].",
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Re-read shards whose native files did not change.")
+    ] = False,
 ) -> None:
-    """Ingest a dataset through the Dagster assets; re-ingesting replaces that source's rows.
+    """Ingest a dataset through the Dagster assets: a backfill over every shard of the source.
 
-    ROOT becomes the source's only root (`--add-root` adds it). Each source is published whole or
-    not at all; a failure or Ctrl-C/SIGTERM stops the command with a non-zero exit and says which
-    sources were published."""
+    ROOT becomes the source's only root (`--add-root` adds it). Each shard is published whole or
+    not at all, and a shard whose native files did not change since its last ingest is skipped
+    without reading them; a failure or Ctrl-C/SIGTERM stops the command with a non-zero exit and
+    says which sources were published."""
     data_dir = _data_dir(data_dir)
+    from openego_assets.shards import SHARD_COUNTS
     from openego_assets.sources import READERS
+    from orchestration.settings import Settings
 
     if source not in READERS:
         raise typer.BadParameter(
             f"unknown reader {source!r}; known: {', '.join(sorted(READERS))}", param_hint="--source"
         )
+    if shard and source not in SHARD_COUNTS:
+        raise typer.BadParameter(
+            "--shard needs a single source (the release reader ingests several)", param_hint="--shard"
+        )
+    for k in shard or []:
+        if not 0 <= k < SHARD_COUNTS[source]:
+            raise typer.BadParameter(
+                f"{source} has shards 0..{SHARD_COUNTS[source] - 1}", param_hint="--shard"
+            )
     sources = _ingest_roots(data_dir, source, root, add=add_root)
     _materialize(
         data_dir,
         sources,
         max_quarantine_fraction=max_quarantine_fraction,
+        shards=shard or None,
+        workers=workers or Settings.load(data_dir=data_dir).ingest_workers,
+        force=force,
     )
     console.print(_summary(data_dir))
 
