@@ -35,7 +35,7 @@ def frames_dir(data_dir: str | Path) -> Path:
 
 
 def source_files(data_dir: str | Path, source: str) -> list[Path]:
-    return sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+    return warehouse.table_files(data_dir, "hand_frames", source)
 
 
 def sources_with_frames(data_dir: str | Path) -> list[str]:
@@ -47,7 +47,7 @@ def frames_fingerprint(files: list[Path]) -> str:
     h = hashlib.sha256(f"format={_CACHE_FORMAT}|batch={FRAME_BATCH_ROWS}".encode())
     for f in files:
         st = f.stat()
-        h.update(f"{f.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        h.update(f"{f.parent.name}/{f.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     return h.hexdigest()[:20]
 
 

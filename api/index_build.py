@@ -33,7 +33,8 @@ def _input_files_hash(data_dir: str | Path, salt: str, partitions: str) -> str:
     h = hashlib.sha256(salt.encode())
     for table in _INPUT_TABLES:
         base = warehouse.table_dir(data_dir, table)
-        for f in sorted(base.glob(f"{partitions}/*.parquet")):
+        # `**`: a sharded table's files sit one folder deeper (source=<id>/shard=<k>/).
+        for f in sorted(base.glob(f"{partitions}/**/*.parquet")):
             st = f.stat()
             h.update(f"{f.relative_to(base)}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     return h.hexdigest()[:20]

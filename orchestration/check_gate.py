@@ -1,4 +1,5 @@
-"""Which ingestion checks last failed at ERROR severity, per source partition.
+"""Which ingestion checks last failed at ERROR severity, per shard partition (or shard range of a
+backfill run: "egodex-000..egodex-031").
 
 The training assets refuse to run while any does (the data they would train on is known bad), and
 `openego ingest` prints them after publishing.
@@ -12,6 +13,16 @@ from dagster import AssetCheckEvaluation, AssetCheckKey, AssetCheckSeverity, Dag
 from dagster._core.storage.asset_check_execution_record import AssetCheckExecutionRecordStatus
 
 from orchestration.assets.ingestion import INGESTION_ASSETS
+
+RANGE_START, RANGE_END = "dagster/asset_partition_range_start", "dagster/asset_partition_range_end"
+
+
+def source_of(partition: str | None) -> str | None:
+    """The source of a shard key ("egodex-017") or range ("egodex-000..egodex-031")."""
+    if partition is None:
+        return None
+    source, _, shard = partition.split("..")[0].rpartition("-")
+    return source if source and shard.isdigit() else partition
 
 
 @dataclass(frozen=True)
@@ -45,7 +56,11 @@ def failed_error_checks(
             return part
         if rec.run_id not in run_partition:  # checks of a partitioned run carry it in the run's tags
             run = instance.get_run_by_id(rec.run_id)
-            run_partition[rec.run_id] = run.tags.get("dagster/partition") if run else None
+            tags = run.tags if run else {}
+            start, end = tags.get(RANGE_START), tags.get(RANGE_END)
+            run_partition[rec.run_id] = tags.get("dagster/partition") or (
+                f"{start}..{end}" if start and end else None
+            )
         return run_partition[rec.run_id]
 
     done = {AssetCheckExecutionRecordStatus.SUCCEEDED, AssetCheckExecutionRecordStatus.FAILED}
@@ -61,7 +76,7 @@ def failed_error_checks(
                 continue
             latest[part] = ev
         for part, ev in sorted(latest.items(), key=lambda kv: str(kv[0])):
-            if partitions is not None and part not in partitions:
+            if partitions is not None and part not in partitions and source_of(part) not in partitions:
                 continue
             if not ev.passed and ev.severity == AssetCheckSeverity.ERROR:
                 out.append(FailedCheck(key.asset_key.to_user_string(), key.name, part, ev.description or ""))
