@@ -16,6 +16,15 @@ run_coordinator:
   class: QueuedRunCoordinator
   config:
     max_concurrent_runs: 2
+    # Ingest runs carry openego/pool (orchestration/partitions.py POOLS_OF_SOURCES, docs/scale_out.md):
+    # hand-detection shards (CaptainCook4D, HOI4D) one at a time, pose-only shards two at a time.
+    tag_concurrency_limits:
+      - key: openego/pool
+        value: detection
+        limit: 1
+      - key: openego/pool
+        value: pose
+        limit: 2
 run_launcher:
   module: dagster.core.launcher
   class: DefaultRunLauncher

@@ -464,7 +464,8 @@ def ingest_shard(
             f".tmp-shard={shard:03d}-{uuid.uuid4().hex[:8]}"
         )
         try:
-            _read_into(writers, source, refs, shard_result, progress, config)
+            if refs:  # a shard without recordings only removes what it held: no empty files
+                _read_into(writers, source, refs, shard_result, progress, config)
             n_bad = len(shard_result.quarantined)
             bad_before, total = quarantine_base or (0, shard_result.recordings + n_bad)
             if (

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from dagster import DagsterExecutionInterruptedError, DagsterInstance, materialize
 
+from openego_assets import warehouse
 from orchestration.assets.ingestion import INGESTION_ASSETS
 from orchestration.partitions import (
     MAX_SHARDS_PER_RUN,
@@ -123,6 +124,27 @@ def shard_runs(source: str, shards: Iterable[int] | None = None, workers: int = 
     return runs
 
 
+def shards_with_data(data_dir: str | Path, source: str, resource: OpenEgoResource) -> list[int] | None:
+    """The shards of `source` that hold recordings now (by discovery: ids only, nothing read) or
+    held some at their last ingest (they have a manifest). None: discovery failed, so run every
+    shard and let the run report the error as it always did.
+
+    A shard that never had a recording has nothing to read or publish; not running it keeps a
+    sparse source's backfill small (the demo's EgoDex fills 8 of 128 shards), since every
+    partition of a run costs Dagster events whether or not it has data."""
+    from openego_assets import ingest, shards
+
+    try:
+        found = ingest.by_shard(source, ingest.discover(source, resource.reader_roots(source)))
+    except Exception:  # noqa: BLE001 - the run will raise it, with its step and message
+        return None
+    manifests = warehouse.warehouse_dir(data_dir) / "_manifests" / f"source={source}"
+    had = {int(d.name.split("=")[1]) for d in manifests.glob("shard=*")} if manifests.exists() else set()
+    return sorted(
+        {k for k, refs in found.items() if refs} | {k for k in had if k < shards.shard_count(source)}
+    )
+
+
 def _run_tags(source: str, keys: list[str]) -> dict[str, str]:
     tags = {"openego/source": source, "openego/pool": POOLS_OF_SOURCES.get(source, "pose")}
     if len(keys) == 1:
@@ -161,6 +183,20 @@ def _materialize_run(
         run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
     )
     return result.success
+
+
+def _wanted(
+    data_dir: Path, source: str, shards: Iterable[int] | None, max_quarantine_fraction: float | None
+) -> list[int] | None:
+    """The shards to run: those asked for, else those with data (`shards_with_data`)."""
+    if shards is not None:
+        return list(shards)
+    resource = OpenEgoResource(
+        config_path=str(data_dir / CONFIG_FILE),
+        data_dir=str(data_dir),
+        max_quarantine_fraction=max_quarantine_fraction,
+    )
+    return shards_with_data(data_dir, source, resource)
 
 
 def _run_in_worker(*args) -> tuple[bool, str | None]:
@@ -224,7 +260,7 @@ def materialize_sources(
         if on_source:
             on_source(source)
         ok = True
-        for keys in shard_runs(source, shards):
+        for keys in shard_runs(source, _wanted(data_dir, source, shards, max_quarantine_fraction)):
             try:
                 ok = _materialize_run(
                     str(data_dir),
@@ -294,7 +330,9 @@ def _materialize_parallel(
                     raise_on_error,
                     force,
                 )
-                for keys in shard_runs(source, shard_list, workers)
+                for keys in shard_runs(
+                    source, _wanted(data_dir, source, shard_list, max_quarantine_fraction), workers
+                )
             ]
         failed: tuple[str, str] | None = None
         for source in sources:

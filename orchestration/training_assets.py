@@ -79,6 +79,7 @@ def _model_id(instance, data_dir: str, key: AssetKey) -> str:
     key=POLICY_MODEL,
     deps=UPSTREAM,
     group_name=GROUP,
+    pool="gpu",  # limited apart from the ingest pools (docs/scale_out.md)
     description="Language-conditioned ViLT policy trained on the train split (artifact in <data-dir>/models/).",
 )
 def policy_model(
@@ -287,8 +288,18 @@ weekly_policy_retraining = ScheduleDefinition(
 
 
 def _latest_storage_id(instance, key: AssetKey) -> int | None:
-    records = instance.fetch_materializations(key, limit=1).records
-    return records[0].storage_id if records else None
+    return _latest_change(instance, key, limit=1)
+
+
+def _latest_change(instance, key: AssetKey, limit: int = 200) -> int | None:
+    """The newest materialization of `key` that changed data: an ingest run whose every shard was
+    unchanged (metadata `all_skipped`) is no new data to retrain on."""
+    for rec in instance.fetch_materializations(key, limit=limit).records:
+        meta = rec.asset_materialization.metadata if rec.asset_materialization else {}
+        skipped = meta.get("all_skipped")
+        if not (skipped is not None and skipped.value is True):
+            return rec.storage_id
+    return None
 
 
 @sensor(job=policy_training_job, name="retrain_on_new_data", minimum_interval_seconds=300)
@@ -296,7 +307,7 @@ def retrain_on_new_data(context: SensorEvaluationContext):
     """Request a retraining run when hand_frames or primitives got a materialization (any partition)
     newer than both the last one this sensor acted on and the latest policy_model."""
     seen = json.loads(context.cursor) if context.cursor else {}
-    latest = {key.to_user_string(): _latest_storage_id(context.instance, key) for key in WATCHED}
+    latest = {key.to_user_string(): _latest_change(context.instance, key) for key in WATCHED}
     newest = max((v for v in latest.values() if v is not None), default=None)
     if newest is None:
         return SkipReason("no materialization of hand_frames or primitives yet")

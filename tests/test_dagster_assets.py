@@ -4,6 +4,7 @@ import numpy as np
 from dagster import AssetKey, materialize
 
 from openego_assets import warehouse
+from openego_assets.shards import partition_keys
 from orchestration.assets.ingestion import INGESTION_ASSETS
 from orchestration.resources import OpenEgoResource, save_platform_config
 from schemas.records import PlatformConfig, SourceRoot
@@ -18,6 +19,12 @@ def _config(tmp_path, root):
     )
     path = save_platform_config(cfg, tmp_path / "openego.yaml")
     return data_dir, OpenEgoResource(config_path=str(path))
+
+
+def _source_run(source):
+    """Run tags of a backfill run over all of a source's shards (a key range)."""
+    keys = partition_keys(source)
+    return {"dagster/asset_partition_range_start": keys[0], "dagster/asset_partition_range_end": keys[-1]}
 
 
 def test_definitions_load_with_the_asset_keys_and_checks():
@@ -43,7 +50,10 @@ def test_materialize_every_source_partition_and_all_checks_pass(release_sample, 
     data_dir, resource = _config(tmp_path, root)
     for source in SOURCE_IDS:
         result = materialize(
-            INGESTION_ASSETS, partition_key=source, resources={"openego": resource}, instance=dagster_instance
+            INGESTION_ASSETS,
+            tags=_source_run(source),
+            resources={"openego": resource},
+            instance=dagster_instance,
         )
         assert result.success
         evals = result.get_asset_check_evaluations()
@@ -55,8 +65,21 @@ def test_materialize_every_source_partition_and_all_checks_pass(release_sample, 
         t.recording.num_frames for t in truth.values()
     )
     assert con.execute("select count(*) from license_manifest").fetchone()[0] == 6
-    mats = dagster_instance.fetch_materializations(AssetKey("hand_frames"), limit=10).records
-    assert {m.partition_key for m in mats} == set(SOURCE_IDS)
+    mats = dagster_instance.fetch_materializations(AssetKey("hand_frames"), limit=500).records
+    assert {m.partition_key for m in mats} == set(partition_keys())  # every (source, shard) key
+    # Materializing again reads nothing: every shard's files are unchanged.
+    again = materialize(
+        INGESTION_ASSETS,
+        tags=_source_run("egodex"),
+        resources={"openego": resource},
+        instance=dagster_instance,
+    )
+    (mat, *_) = [
+        m for m in again.get_asset_materialization_events() if m.asset_key == AssetKey("hand_frames")
+    ]
+    meta = mat.materialization.metadata
+    assert meta["all_skipped"].value is True and len(meta["skipped"].value) == 128
+    assert meta["shards_read"].value == []
 
 
 def test_bone_length_check_fails_on_corrupted_joints_and_blocks_training(
@@ -82,14 +105,21 @@ def test_bone_length_check_fails_on_corrupted_joints_and_blocks_training(
 
     monkeypatch.setattr(OpenEgoReleaseReader, "read", stretched)
     result = materialize(
-        INGESTION_ASSETS, partition_key="hot3d", resources={"openego": resource}, instance=dagster_instance
+        INGESTION_ASSETS,
+        tags=_source_run("hot3d"),
+        resources={"openego": resource},
+        instance=dagster_instance,
     )
     assert result.success
     evals = {e.check_name: e for e in result.get_asset_check_evaluations()}
     assert not evals["bone_lengths_stable"].passed
     assert evals["visible_joints_finite"].passed
     (bad,) = failed_error_checks(dagster_instance)
-    assert (bad.asset, bad.check, bad.partition) == ("hand_frames", "bone_lengths_stable", "hot3d")
+    assert (bad.asset, bad.check, bad.partition) == (
+        "hand_frames",
+        "bone_lengths_stable",
+        "hot3d-000..hot3d-003",
+    )
     blocked = materialize(
         [policy_model],
         resources={"openego": resource},
@@ -100,10 +130,14 @@ def test_bone_length_check_fails_on_corrupted_joints_and_blocks_training(
     assert not blocked.success
     (failure,) = [e for e in blocked.all_events if e.is_step_failure]
     assert "bone_lengths_stable" in str(failure.step_failure_data.error)
-    # Re-ingesting the fixed data clears the block.
+    # Re-ingesting the fixed data clears the block (forced: the native files did not change, only
+    # the reader did, so an incremental run would skip every shard).
     monkeypatch.setattr(OpenEgoReleaseReader, "read", real_read)
     assert materialize(
-        INGESTION_ASSETS, partition_key="hot3d", resources={"openego": resource}, instance=dagster_instance
+        INGESTION_ASSETS,
+        tags=_source_run("hot3d"),
+        resources={"openego": resource.model_copy(update={"force": True})},
+        instance=dagster_instance,
     ).success
     assert failed_error_checks(dagster_instance) == []
 

@@ -40,7 +40,7 @@ def test_ui_lists_assets_checks_and_the_materialized_partition(release_sample, t
     instance = local_instance(data_dir)  # the persistent instance the demo uses
     resource = OpenEgoResource(data_dir=str(data_dir))
     assert materialize(
-        INGESTION_ASSETS, partition_key="hocap", resources={"openego": resource}, instance=instance
+        INGESTION_ASSETS, partition_key="hocap-000", resources={"openego": resource}, instance=instance
     ).success
 
     port = free_port()
@@ -85,7 +85,7 @@ def test_ui_lists_assets_checks_and_the_materialized_partition(release_sample, t
             port,
             '{ assetOrError(assetKey: {path: ["hand_frames"]}) { ... on Asset { assetMaterializations(limit: 5) { partition } } } }',
         )["assetOrError"]["assetMaterializations"]
-        assert [m["partition"] for m in mats] == ["hocap"]
+        assert [m["partition"] for m in mats] == ["hocap-000"]  # (source, shard) partitions
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         try:

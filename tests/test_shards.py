@@ -207,7 +207,9 @@ def test_a_shard_publish_killed_half_way_is_completed_and_touches_no_other_shard
     }
     recs = warehouse.read_table(data_dir, "recordings", ["egodex"], shard=shard).to_pylist()
     assert [r["recording_id"] for r in recs] == [rid] and recs[0]["video_uri"] is None  # wholly new
-    leftovers = [p for p in warehouse.warehouse_dir(data_dir).rglob(".*") if p.name.startswith((".tmp", ".old"))]
+    leftovers = [
+        p for p in warehouse.warehouse_dir(data_dir).rglob(".*") if p.name.startswith((".tmp", ".old"))
+    ]
     assert leftovers == []
 
 

@@ -9,6 +9,7 @@ import hashlib
 import json
 from collections import defaultdict
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -117,7 +118,11 @@ class _RunOutcome:
 
 def _ingest_shards(context: AssetExecutionContext, openego: OpenEgoResource) -> _RunOutcome:
     cfg = openego.platform_config()
-    results, read, skipped, roots_all, digests = [], [], [], [], []
+    results: list[ingest.StageResult] = []
+    read: list[str] = []
+    skipped: list[str] = []
+    roots_all: list = []
+    digests: list[str] = []
     for source, shard_list in _shards_by_source(context).items():
         roots = openego.reader_roots(source)
         roots_all += roots
@@ -207,7 +212,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
         for name, n in r.readers.items():
             res.readers[name] = res.readers.get(name, 0) + n
     roots = run.roots
-    shard_meta = {
+    shard_meta: dict[str, Any] = {
         "shards_read": MetadataValue.json(run.read),
         "skipped": MetadataValue.json(run.skipped),
         "all_skipped": bool(run.skipped) and not run.read,
@@ -359,7 +364,8 @@ def license_manifest(context: AssetExecutionContext, openego: OpenEgoResource) -
 )
 def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
-    recomputed, skipped = [], []
+    recomputed: list[str] = []
+    skipped: list[str] = []
     for source, shard_list in _shards_by_source(context).items():
         for shard in shard_list:
             t = ingest.write_splits(cfg.data_dir, source, cfg, shard)
