@@ -80,10 +80,7 @@ def bench_reader(name: str, recordings: int, duration: float, repeats: int = 3) 
             for source in sources:
                 ingest.ingest_source(tmp / "data", source, roots)
             ingest_s = min(ingest_s, time.process_time() - t0)
-        size = sum(
-            p.stat().st_size
-            for p in warehouse.partition_dir(tmp / "wh", "hand_frames", "bench").glob("*.parquet")
-        )
+        size = sum(p.stat().st_size for p in warehouse.table_files(tmp / "wh", "hand_frames", "bench"))
         row = {
             "recordings": len(refs),
             "frames": frames,

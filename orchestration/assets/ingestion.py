@@ -7,6 +7,7 @@ shards one after another, and a shard whose native files did not change is skipp
 
 import hashlib
 import json
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
@@ -21,6 +22,7 @@ from dagster import (
     AssetExecutionContext,
     AssetKey,
     AssetSpec,
+    BetaWarning,
     DataVersion,
     MaterializeResult,
     MetadataValue,
@@ -34,6 +36,8 @@ from orchestration.resources import OpenEgoResource
 from schemas.tables import TABLES
 
 GROUP = "ingestion"
+# BackfillPolicy is marked beta; the CLI must not print that warning on every ingest.
+warnings.filterwarnings("ignore", category=BetaWarning, message=r".*backfill_policy.*")
 
 
 def _md_table(rows: list[dict], limit: int = 10) -> MetadataValue:
