@@ -34,7 +34,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from openego_assets import shards
+from openego_assets import remote_warehouse, shards, storage
 from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.atomic import atomic_path, replace_dir
 from openego_assets.recording import HandFrames
@@ -99,8 +99,16 @@ def _part_glob(table: str) -> str:
 
 def table_files(
     data_dir: str | Path, table: str, source: str | None = None, shard: int | None = None
-) -> list[Path]:
-    """The part files of a table (of one source, of one shard), sorted by path."""
+) -> list[Path]:  # list[str] of s3:// URLs for a remote warehouse
+    """The part files of a table (of one source, of one shard), sorted by path (s3:// URLs when
+    the data dir's warehouse is on S3: openego_assets.storage)."""
+    loc = storage.warehouse_location(data_dir)
+    if loc is not None:
+        if table in UNPARTITIONED:
+            source = None
+        return remote_warehouse.table_files(  # type: ignore[return-value]
+            loc, table, source, shard_name(shard) if shard is not None and table in SHARDED else None
+        )
     base = table_dir(data_dir, table)
     if source is None:
         return sorted(base.glob(_part_glob(table)))
@@ -116,8 +124,15 @@ def manifest_path(data_dir: str | Path, source: str, shard: int) -> Path:
 
 
 def read_manifest(data_dir: str | Path, source: str, shard: int) -> dict | None:
+    loc = storage.warehouse_location(data_dir)
+    if loc is not None:
+        return remote_warehouse.get_json(loc, _manifest_rel(source, shard))
     path = manifest_path(data_dir, source, shard)
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def _manifest_rel(source: str, shard: int) -> str:
+    return f"_manifests/source={source}/{shard_name(shard)}/manifest.json"
 
 
 def catalog_path(data_dir: str | Path) -> Path:
@@ -300,6 +315,9 @@ def shards_record_path(data_dir: str | Path) -> Path:
 
 
 def recorded_shard_counts(data_dir: str | Path) -> dict[str, int]:
+    loc = storage.warehouse_location(data_dir)
+    if loc is not None:
+        return remote_warehouse.get_json(loc, "_shards.json") or {}
     path = shards_record_path(data_dir)
     return json.loads(path.read_text()) if path.exists() else {}
 
@@ -315,8 +333,12 @@ def check_shard_count(data_dir: str | Path, source: str, count: int) -> None:
         have = counts.get(source)
         if have is None:
             counts[source] = count
-            with atomic_path(path) as tmp:
-                tmp.write_text(json.dumps(counts, indent=1, sort_keys=True) + "\n")
+            loc = storage.warehouse_location(data_dir)
+            if loc is not None:
+                remote_warehouse.put_json(loc, "_shards.json", counts)
+            else:
+                with atomic_path(path) as tmp:
+                    tmp.write_text(json.dumps(counts, indent=1, sort_keys=True) + "\n")
         elif have != count:
             raise ShardCountChanged(
                 f"{path}: {source} was ingested into {have} shards but the code now splits it into "
@@ -380,8 +402,10 @@ def recover(data_dir: str | Path, source: str | None = None) -> list[str]:
     """Complete publishes that a killed process left half done (all of them, or one source's
     shards). Returns the names of the journals completed (<source>-<kkk>, or <source>)."""
     base = warehouse_dir(data_dir)
-    done = []
+    done: list[str] = []
     journals: list[Path] = []
+    if storage.warehouse_location(data_dir) is not None:
+        return done  # a remote publish has no journal: its pointer PUT is the one atomic step
     if base.exists():
         if source:
             journals = sorted(base.glob(f".publish-{source}.json")) + sorted(
@@ -415,6 +439,9 @@ def publish(
     deferred; a process killed anyway is completed by `recover`, which every later publish and
     catalog refresh runs first. Readers therefore see each shard wholly old or wholly new, never a
     mix of its tables, and no other shard's files are touched."""
+    loc = storage.warehouse_location(data_dir)
+    if loc is not None:
+        return _publish_remote(data_dir, loc, source, writers, shard=shard, extra=extra)
     base = warehouse_dir(data_dir)
     moves = []
     for w in writers:
@@ -444,6 +471,56 @@ def publish(
     return {w.schema_name: w.rows for w in writers}
 
 
+def _publish_remote(
+    data_dir: str | Path,
+    loc: storage.S3Location,
+    source: str,
+    writers: list[PartitionWriter],
+    *,
+    shard: int | None,
+    extra: Iterable[tuple[Path, Path]],
+) -> dict[str, int]:
+    """`publish` to an S3 warehouse: the same folders, uploaded then named by one pointer PUT."""
+    base = warehouse_dir(data_dir)
+    folders: dict[str, list[Path]] = {}
+    for w in writers:
+        if w.parts == 0 and not (shard is not None and w.rows == 0):
+            w.write(w.schema.empty_table())
+        final = w.final.relative_to(base).as_posix()
+        if w.routed:  # a whole-source writer of a sharded table: one folder per shard written
+            for k in range(w.shard_count):
+                sub = w.tmp / shard_name(k)
+                folders[f"{final}/{shard_name(k)}"] = sorted(sub.glob("*.parquet")) if sub.is_dir() else []
+        else:
+            folders[final] = [] if shard is not None and w.rows == 0 else sorted(w.tmp.glob("*.parquet"))
+    uploads = [
+        (f, f"{final.relative_to(base).as_posix()}/{f.relative_to(tmp_dir).as_posix()}")
+        for tmp_dir, final in extra
+        for f in sorted(Path(tmp_dir).rglob("*"))
+        if f.is_file()
+    ]
+    name = f"{source}-{shard:03d}" if shard is not None else source
+    if not writers:
+        name = f"_extra-{name}"
+    elif all(w.schema_name in UNPARTITIONED for w in writers):
+        name = f"_unpartitioned-{writers[0].schema_name}"
+    try:
+        with signals_deferred():
+            remote_warehouse.publish(loc, name, folders, uploads)
+    finally:
+        for w in writers:
+            shutil.rmtree(w.tmp, ignore_errors=True)
+        for tmp_dir, _ in extra:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+    return {w.schema_name: w.rows for w in writers}
+
+
+def _read_parquet(f: str | Path, **kwargs) -> pa.Table:
+    if isinstance(f, str) and f.startswith("s3://"):
+        return pq.read_table(f[len("s3://") :], filesystem=storage.s3_filesystem(), **kwargs)
+    return pq.read_table(f, **kwargs)
+
+
 def read_table(
     data_dir: str | Path,
     table: str,
@@ -458,7 +535,7 @@ def read_table(
         files = table_files(data_dir, table)
     else:
         files = [f for src in sorted(set(sources)) for f in table_files(data_dir, table, src, shard)]
-    parts = [pq.read_table(f, schema=schema) for f in files]
+    parts = [_read_parquet(f, schema=schema) for f in files]
     return pa.concat_tables(parts) if parts else schema.empty_table()
 
 
@@ -549,6 +626,8 @@ def view_source_sql(data_dir: str | Path, table: str) -> str:
     """The FROM clause of a table's view: its Parquet files by absolute path, or an empty file."""
     base = table_dir(data_dir, table).resolve()
     glob = f"{base}/{_part_glob(table)}"
+    remote = storage.warehouse_location(data_dir) is not None
+    files = [str(f) for f in table_files(data_dir, table)] if remote else []
     if table in UNPARTITIONED:
         opts = ""
     elif table in SHARDED:
@@ -556,10 +635,13 @@ def view_source_sql(data_dir: str | Path, table: str) -> str:
         opts = ", hive_partitioning = true, hive_types = {'source': VARCHAR, 'shard': VARCHAR}"
     else:
         opts = ", hive_partitioning = true, hive_types = {'source': VARCHAR}"
-    if not any(base.glob(_part_glob(table))):
+    if not (files if remote else any(base.glob(_part_glob(table)))):
         return f"read_parquet('{_empty_file(data_dir, table).resolve()}')"
     if "source" in TABLES[table].names:
         opts = ""  # the column is in the files; the folder name only mirrors it
+    if remote:  # the pointers' files by URL: uploads no pointer names are never read
+        listed = ", ".join("'" + f.replace("'", "''") + "'" for f in files)
+        return f"read_parquet([{listed}]{opts})"
     return f"read_parquet('{glob}'{opts})"
 
 
@@ -579,6 +661,8 @@ def refresh_catalog(data_dir: str | Path) -> Path:
             try:
                 con = duckdb.connect(str(tmp))
                 try:
+                    if storage.warehouse_location(data_dir) is not None:
+                        storage.duckdb_s3_setup(con)  # the views read s3:// files (httpfs)
                     con.execute(sql)
                     con.execute("CHECKPOINT")
                 finally:
@@ -592,4 +676,7 @@ def connect(data_dir: str | Path, read_only: bool = True) -> duckdb.DuckDBPyConn
     path = catalog_path(data_dir)
     if not path.exists():
         refresh_catalog(data_dir)
-    return duckdb.connect(str(path), read_only=read_only)
+    con = duckdb.connect(str(path), read_only=read_only)
+    if storage.warehouse_location(data_dir) is not None:
+        storage.duckdb_s3_setup(con)
+    return con
