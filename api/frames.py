@@ -39,21 +39,20 @@ def source_files(data_dir: str | Path, source: str) -> list[Path]:
 
 
 def sources_with_frames(data_dir: str | Path) -> list[str]:
-    base = warehouse.table_dir(data_dir, "hand_frames")
-    return sorted(d.name.split("=", 1)[1] for d in base.glob("source=*") if d.is_dir())
+    files = warehouse.table_files(data_dir, "hand_frames")
+    return sorted({str(f).split("/source=", 1)[1].split("/", 1)[0] for f in files})
 
 
 def frames_fingerprint(files: list[Path]) -> str:
     h = hashlib.sha256(f"format={_CACHE_FORMAT}|batch={FRAME_BATCH_ROWS}".encode())
     for f in files:
-        st = f.stat()
-        h.update(f"{f.parent.name}/{f.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        h.update(f"{warehouse.file_signature(f)}\n".encode())
     return h.hexdigest()[:20]
 
 
 def _is_sorted(files: list[Path]) -> bool:
     """Whether the partition is in (recording_id, frame_index) order (reads only those two columns)."""
-    parts = [pq.read_table(f, columns=["recording_id", "frame_index"]) for f in files]
+    parts = [warehouse.read_parquet(f, columns=["recording_id", "frame_index"]) for f in files]
     if not parts:
         return True
     t = pa.concat_tables(parts)
@@ -70,9 +69,11 @@ def _batches(files: list[Path]):
     cols = ["recording_id", *FRAME_COLUMNS]
     if _is_sorted(files):  # the warehouse's promise: stream it with bounded memory
         for f in files:
-            yield from pq.ParquetFile(f).iter_batches(batch_size=FRAME_BATCH_ROWS, columns=cols)
+            yield from warehouse.parquet_file(f).iter_batches(batch_size=FRAME_BATCH_ROWS, columns=cols)
         return
-    table = pa.concat_tables(pq.read_table(f, columns=cols) for f in files)  # not sorted: sort it all
+    table = pa.concat_tables(
+        warehouse.read_parquet(f, columns=cols) for f in files
+    )  # not sorted: sort it all
     order = pc.sort_indices(table, [("recording_id", "ascending"), ("frame_index", "ascending")])
     for k in range(0, table.num_rows, FRAME_BATCH_ROWS):
         yield from table.take(order[k : k + FRAME_BATCH_ROWS]).combine_chunks().to_batches()

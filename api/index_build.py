@@ -20,7 +20,7 @@ import pyarrow as pa
 from api.clip_ids import clip_id_sql
 from api.gating import license_facts
 from api.index_format import CLIP_COLUMNS, INDEX_FORMAT, index_path, load_fts
-from openego_assets import warehouse
+from openego_assets import storage, warehouse
 from openego_assets.atomic import replace_dir, temp_dir_for
 from schemas.sources import ACTORS, SOURCE_IDS
 
@@ -28,29 +28,23 @@ log = logging.getLogger("openego.api.index_build")
 _INPUT_TABLES = ("recordings", "primitives", "license_manifest")
 
 
-def _input_files_hash(data_dir: str | Path, salt: str, partitions: str) -> str:
-    """Hash of the input files (path, size, mtime) in the partition folders matching `partitions`."""
+def _input_files_hash(data_dir: str | Path, salt: str, source: str | None) -> str:
+    """Hash of the input files' signatures (path, size, and mtime where local) of all sources or one."""
     h = hashlib.sha256(salt.encode())
     for table in _INPUT_TABLES:
-        base = warehouse.table_dir(data_dir, table)
-        # `**`: a sharded table's files sit one folder deeper (source=<id>/shard=<k>/).
-        for f in sorted(base.glob(f"{partitions}/**/*.parquet")):
-            st = f.stat()
-            h.update(f"{f.relative_to(base)}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        for f in warehouse.table_files(data_dir, table, source):
+            h.update(f"{table}|{warehouse.file_signature(f)}\n".encode())
     return h.hexdigest()[:20]
 
 
 def warehouse_fingerprint(data_dir: str | Path) -> str:
     """Hash of the index's input files and the index format."""
-    return _input_files_hash(data_dir, f"format={INDEX_FORMAT}", "source=*")
+    return _input_files_hash(data_dir, f"format={INDEX_FORMAT}", None)
 
 
 def source_fingerprints(data_dir: str | Path) -> dict[str, str]:
     """Per source, the hash of its input files: what a cursor of a key seeing it is bound to."""
-    return {
-        src: _input_files_hash(data_dir, f"format={INDEX_FORMAT}|{src}", f"source={src}")
-        for src in SOURCE_IDS
-    }
+    return {src: _input_files_hash(data_dir, f"format={INDEX_FORMAT}|{src}", src) for src in SOURCE_IDS}
 
 
 def _build_sql(data_dir: str | Path) -> list[str]:
@@ -137,6 +131,8 @@ def build_index(
         return final
     tmp = temp_dir_for(final)
     con = duckdb.connect(str(tmp / "index.duckdb"), config={"memory_limit": memory_limit, "threads": threads})
+    if storage.warehouse_location(data_dir) is not None:
+        storage.duckdb_s3_setup(con)  # the warehouse's files are s3:// URLs
     try:
         con.execute(f"SET temp_directory = '{final.parent / '.duckdb_tmp'}'")
         con.execute("SET preserve_insertion_order = true")

@@ -8,9 +8,10 @@ replaced, its files with their sizes. A publish uploads its files under a fresh 
 reader knows those names yet), then PUTs its pointer — a single PUT is atomic on S3, so readers
 see the shard's tables wholly old or wholly new — then deletes the objects of those folders that
 neither the new nor the previous pointer names (a process holding the previous catalog keeps
-reading until the publish after next). A folder's files are those of the newest pointer naming
-it, so a whole-source publish and later per-shard publishes compose. An upload that a crash left
-behind is named by no pointer: it is never read, and the next publish of its folder deletes it.
+reading until the publish after next; when a per-shard publish supersedes a whole-source one,
+the whole-source files of that shard go at once). A folder's files are those of the newest pointer
+naming it, so a whole-source publish and later per-shard publishes compose. An upload that a crash
+left behind is named by no pointer: it is never read, and the next publish of its folder deletes it.
 
 Concurrency: two machines publishing the same shard at once are not excluded here (S3 has no
 locks); Dagster runs one step per partition, which is what keeps them apart.
@@ -56,6 +57,11 @@ def upload(loc: S3Location, local: Path, rel: str, fs: pafs.FileSystem) -> None:
             out.write(chunk)
 
 
+# Pointer bodies by (object path, size, mtime): a listing is one LIST request, and only pointers
+# that changed since the last one are fetched again.
+_POINTER_CACHE: dict[tuple[str, int, int], dict] = {}
+
+
 def pointers(loc: S3Location, fs: pafs.FileSystem | None = None) -> list[dict]:
     """Every publish pointer, oldest first."""
     fs = fs or _fs()
@@ -63,8 +69,14 @@ def pointers(loc: S3Location, fs: pafs.FileSystem | None = None) -> list[dict]:
     out = []
     for i in infos:
         if i.type == pafs.FileType.File and i.path.endswith(".json"):
-            with fs.open_input_stream(i.path) as f:
-                out.append(json.loads(f.read()))
+            key = (i.path, int(i.size or 0), int(i.mtime_ns or 0))
+            # S3's LastModified has 1 s resolution: a pointer replaced within the same second by
+            # one of the same size would look unchanged, so recent pointers are always fetched.
+            recent = time.time_ns() - key[2] < 3_000_000_000
+            if recent or key not in _POINTER_CACHE:
+                with fs.open_input_stream(i.path) as f:
+                    _POINTER_CACHE[key] = json.loads(f.read())
+            out.append(_POINTER_CACHE[key])
     return sorted(out, key=lambda p: (p["published_at"], p["publish_id"]))
 
 
@@ -111,21 +123,23 @@ def publish(
             rel = f"{folder}/part-{publish_id}-{n:05d}.parquet"
             upload(loc, f, rel, fs)
             entry[folder].append({"rel": rel, "size": f.stat().st_size})
-    before = current_folders(loc, fs)
     previous = get_json(loc, f"{CURRENT}/{name}.json", fs)
-    put_json(
-        loc,
-        f"{CURRENT}/{name}.json",
-        {"name": name, "publish_id": publish_id, "published_at": time.time_ns(), "folders": entry},
-        fs,
-    )
+    empty = not any(entry.values())
+    if not (empty and previous is None):  # a shard that never had rows needs no pointer
+        put_json(
+            loc,
+            f"{CURRENT}/{name}.json",
+            {"name": name, "publish_id": publish_id, "published_at": time.time_ns(), "folders": entry},
+            fs,
+        )
     for local, rel in extra:
         upload(loc, local, rel, fs)
-    # Keep what the new pointer and the one before it name; everything else in those folders goes.
+    if previous is None:
+        return
+    # Keep what the new pointer and the one before it name; everything else in those folders goes
+    # (uploads a crash left behind, and files of publishes before the previous one).
     keep = {f["rel"] for files in entry.values() for f in files}
-    keep |= {f["rel"] for folder in entry for f in before.get(folder, [])}
-    if previous:
-        keep |= {f["rel"] for files in previous["folders"].values() for f in files}
+    keep |= {f["rel"] for files in previous["folders"].values() for f in files}
     for folder in entry:
         for info in fs.get_file_info(
             pafs.FileSelector(loc.key(folder), recursive=True, allow_not_found=True)

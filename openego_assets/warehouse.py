@@ -157,6 +157,7 @@ class PartitionWriter:
     ):
         self.schema = TABLES[table]
         self.schema_name = table
+        self.data_dir, self.source, self.shard = data_dir, source, shard
         self.parquet_options = TABLE_PARQUET_OPTIONS.get(table, PARQUET_OPTIONS)
         if source is None and table not in UNPARTITIONED:
             raise ValueError(f"table {table} is partitioned by source")
@@ -225,6 +226,10 @@ class PartitionWriter:
         self.rows += meta.num_rows
 
     def commit(self) -> int:
+        loc = storage.warehouse_location(self.data_dir)
+        if loc is not None:  # no rename on S3: upload and name it in a pointer
+            _publish_remote(self.data_dir, loc, self.source or "", [self], shard=self.shard, extra=())
+            return self.rows
         if self.parts == 0 and not self.routed:
             self.write(self.schema.empty_table())
         self.final.parent.mkdir(parents=True, exist_ok=True)
@@ -515,10 +520,28 @@ def _publish_remote(
     return {w.schema_name: w.rows for w in writers}
 
 
-def _read_parquet(f: str | Path, **kwargs) -> pa.Table:
+def read_parquet(f: str | Path, **kwargs) -> pa.Table:
+    """One part file (a local path or an s3:// URL from `table_files`) as an Arrow table."""
     if isinstance(f, str) and f.startswith("s3://"):
         return pq.read_table(f[len("s3://") :], filesystem=storage.s3_filesystem(), **kwargs)
     return pq.read_table(f, **kwargs)
+
+
+def parquet_file(f: str | Path) -> pq.ParquetFile:
+    """A part file opened for streaming (row groups read as they are asked for)."""
+    if isinstance(f, str) and f.startswith("s3://"):
+        return pq.ParquetFile(storage.s3_filesystem().open_input_file(f[len("s3://") :]))
+    return pq.ParquetFile(f)
+
+
+def file_signature(f: str | Path) -> str:
+    """What changes when a part file does: a remote part's name is unique to its publish (its size
+    is added for safety); a local one adds size and mtime."""
+    if isinstance(f, str) and f.startswith("s3://"):
+        info = storage.s3_filesystem().get_file_info(f[len("s3://") :])
+        return f"{f}|{info.size}"
+    st = Path(f).stat()
+    return f"{f}|{st.st_size}|{st.st_mtime_ns}"
 
 
 def read_table(
@@ -535,7 +558,7 @@ def read_table(
         files = table_files(data_dir, table)
     else:
         files = [f for src in sorted(set(sources)) for f in table_files(data_dir, table, src, shard)]
-    parts = [_read_parquet(f, schema=schema) for f in files]
+    parts = [read_parquet(f, schema=schema) for f in files]
     return pa.concat_tables(parts) if parts else schema.empty_table()
 
 

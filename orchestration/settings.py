@@ -32,6 +32,7 @@ YAML_KEYS: dict[str, str] = {
     "max_quarantine_fraction": "max_quarantine_fraction",
     "ingest_workers": "ingest_workers",
     "detection_workers": "detection_workers",
+    "warehouse_uri": "warehouse_uri",
     "api": "api",
 }
 
@@ -63,6 +64,11 @@ class Settings(BaseSettings):
         ge=1,
         description="of those, at most this many for sources whose reader runs hand detection",
     )
+    warehouse_uri: str | None = Field(
+        default=None,
+        description="s3://bucket/prefix for the warehouse's Parquet (default: <data-dir>/warehouse); "
+        "binds the data dir on first use (<data-dir>/warehouse.json), credentials from the AWS environment",
+    )
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)
 
@@ -76,6 +82,13 @@ class Settings(BaseSettings):
         from_yaml = {field: raw[key] for key, field in YAML_KEYS.items() if key in raw}
         explicit = {k: getattr(first, k) for k in first.model_fields_set}
         return cls(**{**from_yaml, **explicit, "config": path})
+
+    def bind_warehouse(self) -> None:
+        """Bind the data dir to `warehouse_uri` when one is set (an error if bound elsewhere)."""
+        if self.warehouse_uri:
+            from openego_assets.storage import bind_warehouse
+
+            bind_warehouse(self.data_dir, self.warehouse_uri)
 
     def config_file(self) -> Path | None:
         """The YAML file: `config`, else <data-dir>/openego.yaml when it exists, else None."""
