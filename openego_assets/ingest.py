@@ -38,14 +38,16 @@ from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
 from openego_assets.recording import RecordingData
-from openego_assets.sources import get_reader
+from openego_assets.sources import get_reader, remote
 from openego_assets.sources.base import RecordingRef, SourceReader
+from openego_assets.storage import is_remote
 from openego_assets.transforms.actors import primitive_over
 from schemas.records import PlatformConfig, Primitive, QuarantineEntry, SourceRoot
 from schemas.sources import SOURCE_IDS, Origin, Split
 from schemas.tables import TABLES
 
 log = logging.getLogger(__name__)
+REMOTE_CACHE_UNUSED = Path(os.devnull)  # listing an S3 root writes nothing
 FLUSH_ROWS = 250_000
 # The tables one read pass of a shard writes; published together (with its manifest) or not at all.
 SHARD_TABLES = ("recordings", "hand_frames", "primitives", "quarantine", "splits")
@@ -104,7 +106,7 @@ def _quarantine(source: str, ref: RecordingRef | None, file: str | Path, reason:
     return QuarantineEntry(
         source=source,
         recording_id=_printable(ref.recording_id) if ref else None,
-        file=_printable(str(file)),
+        file=_printable(remote.to_url(file) or str(file)),  # an S3 root's file by its URL
         reason=_printable(reason),
         quarantined_at=datetime.now(UTC),
     )
@@ -114,6 +116,18 @@ def check_roots(source: str, roots: list[SourceRoot], config_file: str | Path | 
     """Fail (IngestError) on a root that is gone or unreadable, or a MANO folder asked for and absent."""
     where = f"it is listed in {config_file}" if config_file else "it is in the platform config"
     for root in roots:
+        if is_remote(root.root):
+            try:
+                if not remote.RemoteRoot(root.root, REMOTE_CACHE_UNUSED).files():
+                    raise ReaderError(root.root, "no object under this prefix")
+            except ReaderError as e:
+                raise IngestError(
+                    source,
+                    f"S3 root of source {source} (reader {root.reader}) cannot be listed ({e.reason}); {where}",
+                    "check the URI and the AWS_* credentials/endpoint in the environment",
+                    root.root,
+                ) from e
+            continue
         path = Path(root.root)
         if not path.exists():
             raise IngestError(
@@ -150,16 +164,23 @@ def check_roots(source: str, roots: list[SourceRoot], config_file: str | Path | 
 Found = tuple[RecordingRef, SourceReader, str]  # a discovered recording, its reader and the reader's name
 
 
-def discover(source: str, roots: list[SourceRoot]) -> list[Found]:
+def discover(source: str, roots: list[SourceRoot], remote_cache: str | Path | None = None) -> list[Found]:
     """Every recording of `source` under its roots, sorted by recording id, nothing read yet.
 
-    Anything but bad data while listing (a shared file, a reader bug) raises `IngestError`."""
+    An s3:// root is listed into its skeleton under `remote_cache` (sources/remote.py) and
+    discovered there. Anything but bad data while listing (a shared file, a reader bug) raises
+    `IngestError`."""
     if source not in SOURCE_IDS:
         raise ValueError(f"unknown source {source!r}; expected one of {SOURCE_IDS}")
     check_roots(source, roots)
     refs: list[Found] = []
     for root in roots:
-        path = Path(root.root)
+        if is_remote(root.root):
+            if remote_cache is None:
+                raise ValueError(f"{root.root}: an S3 root needs a cache folder for its skeleton")
+            path = remote.RemoteRoot(root.root, remote_cache).skeleton()
+        else:
+            path = Path(root.root)
         reader = get_reader(root.reader, **root.options)
         try:
             refs += [(ref, reader, root.reader) for ref in reader.discover(path) if ref.source == source]
@@ -205,8 +226,12 @@ def iter_refs(
             on_quarantine(_quarantine(source, ref, ref.path, f"duplicate recording id {ref.recording_id}"))
             continue
         try:
-            data = reader.read(ref)  # type: ignore[attr-defined]
+            with remote.fetched_for([ref.path, *ref.files.values()]):  # an S3 root's large files
+                data = reader.read(ref)  # type: ignore[attr-defined]
             data.validate(str(ref.path))
+            if remote.root_of(ref.path) is not None:  # rows name the objects, not the cache
+                uris = {k: remote.to_url(getattr(data.recording, k)) for k in ("raw_uri", "video_uri")}
+                data.recording = data.recording.model_copy(update=uris)
         except ReaderError as e:
             on_quarantine(_quarantine(source, ref, e.file, e.reason))
             continue
@@ -395,7 +420,7 @@ def ingest_source(
         warehouse.check_shard_count(data_dir, source, count)
     except warehouse.ShardCountChanged as e:
         raise IngestError(source, "its shard count changed", str(e)) from None
-    found = by_shard(source, discover(source, roots))
+    found = by_shard(source, discover(source, roots, Path(data_dir) / "cache" / "remote"))
     # The quarantine limit is over the whole source: every recording found, every shard's bad ones
     # (the published count of the shards this run does not read), so small shards are not judged alone.
     total = sum(len(v) for v in found.values())

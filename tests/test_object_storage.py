@@ -5,6 +5,7 @@ warehouse on an S3 prefix is written, queried through the DuckDB catalog (httpfs
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,6 @@ import pyarrow.fs as pafs
 import pytest
 
 from openego_assets import storage
-from openego_assets.sources import get_reader
-from openego_assets.sources.remote import RemoteLayout, RemoteRoot, unit_of
 from tests.real_fixtures import real_fixture
 from tests.s3_server import S3Server
 
@@ -42,44 +41,84 @@ def _upload(local: Path, prefix: str) -> str:
     return f"s3://{BUCKET}/{prefix}"
 
 
-def test_unit_of_groups_recordings_and_shared_files():
-    assert unit_of("P0003_c701bd11/mps/slam/x.csv", 1) == "P0003_c701bd11"
-    assert unit_of("object_library/instance.json", 1, ("object_library",)) is None
-    assert unit_of("README.md", 1) is None
-    assert unit_of("assemble/12.hdf5", "stem") == "assemble/12"
-    assert unit_of("assemble/12.mp4", "stem") == "assemble/12"
-    assert unit_of("annotations/assemble/12.json", "stem") is None
+def test_native_roots_on_s3_ingest_like_local_ones_one_recording_at_a_time(aws_env, tmp_path, monkeypatch):
+    """The real HOT3D sequences and EgoDex samples read from S3 give the rows a local read gives;
+    large files are streamed in only for the read of their recording; an unchanged shard is
+    skipped without downloading; rows and quarantine entries name s3:// URLs."""
+    from openego_assets import warehouse
+    from openego_assets.ingest import ingest_source
+    from openego_assets.samples.egodex import write_samples
+    from openego_assets.sources import remote
+    from schemas.records import SourceRoot
+
+    egodex = tmp_path / "egodex_native"
+    write_samples(egodex, seed=5, num_recordings=2, duration_s=2.0, render_video=True)
+    natives = {"hot3d": real_fixture("hot3d"), "egodex": egodex}
+    monkeypatch.setattr(remote, "SMALL_FILE_BYTES", 64 * 1024)  # so the samples have large files
+    fetched: list[str] = []
+    real_download = remote.RemoteRoot._download
+
+    def counting(self, f, dest):
+        fetched.append(f.rel)
+        return real_download(self, f, dest)
+
+    monkeypatch.setattr(remote.RemoteRoot, "_download", counting)
+    for source, native in natives.items():
+        uri = _upload(native, f"native/{source}")
+        local_dir, remote_dir = tmp_path / f"local-{source}", tmp_path / f"remote-{source}"
+        ingest_source(local_dir, source, [SourceRoot(reader=source, root=str(native))])
+        fetched.clear()
+        res = ingest_source(remote_dir, source, [SourceRoot(reader=source, root=uri)])
+        assert res.recordings == 2 and not res.quarantined
+        big = {f.rel for f in remote.RemoteRoot(uri, tmp_path).files().values() if f.size > 64 * 1024}
+        assert big and big <= set(fetched)  # every large file streamed in (once for its recording)
+        for table, key in (
+            ("hand_frames", ["recording_id", "frame_index"]),
+            ("primitives", ["primitive_id"]),
+        ):
+            a = warehouse.read_table(local_dir, table).sort_by([(k, "ascending") for k in key])
+            b = warehouse.read_table(remote_dir, table).sort_by([(k, "ascending") for k in key])
+            for col in a.column_names:  # NaN (no value) equals NaN here
+                x, y = (json.dumps(t.column(col).to_pylist(), default=str) for t in (a, b))
+                assert a.num_rows == b.num_rows and x == y, (table, col)
+        recs = warehouse.read_table(remote_dir, "recordings").to_pylist()
+        assert all(r["raw_uri"].startswith(uri + "/") for r in recs)
+        if source == "egodex":
+            assert all(r["video_uri"].startswith(uri + "/") and r["video_uri"].endswith(".mp4") for r in recs)
+        # Large files are placeholders again: the cache holds one recording at most, here none.
+        cache = remote_dir / "cache" / "remote"
+        assert (
+            sum(p.stat().st_blocks for p in cache.rglob("*") if p.is_file() and p.stat().st_size > 64 * 1024)
+            == 0
+        )
+        fetched.clear()
+        again = ingest_source(remote_dir, source, [SourceRoot(reader=source, root=uri)])
+        assert again.skipped == sorted(again.shards) and not fetched  # nothing downloaded
 
 
-def test_hot3d_read_from_s3_matches_local_and_stages_one_unit(aws_env, tmp_path):
-    local = real_fixture("hot3d")
-    uri = _upload(local, "native/hot3d")
-    remote = RemoteRoot(uri + "/", tmp_path / "scratch", RemoteLayout(1, shared=("object_library",)))
-    assert sorted(remote.units()) == ["P0002_273c2819", "P0003_c701bd11"]
-    reader = get_reader("hot3d")
-    local_reads = {ref.native_id: reader.read(ref) for ref in reader.discover(local)}
-    seen = {}
-    for unit in remote.units():
-        with remote.staged(unit) as root:
-            staged = sorted(p.relative_to(root).parts[0] for p in root.iterdir())
-            # the unit and the shared folder only: never the other sequence
-            assert staged == sorted([unit, "README.md", "object_library"])
-            for ref in reader.discover(root):
-                seen[ref.native_id] = reader.read(ref)
-                assert remote.to_url(ref.path).startswith(uri + "/" + unit)
-        assert not (tmp_path / "scratch" / unit).exists()  # deleted before the next unit
-    assert sorted(seen) == sorted(local_reads)
-    for nid, data in seen.items():
-        ref_data = local_reads[nid]
-        np.testing.assert_array_equal(data.frames.left_joints, ref_data.frames.left_joints)
-        np.testing.assert_array_equal(data.frames.right_visible, ref_data.frames.right_visible)
+def test_a_bad_object_on_s3_is_quarantined_by_its_url(aws_env, tmp_path):
+    from openego_assets.ingest import ingest_source
+    from openego_assets.samples.egodex import write_samples
+    from schemas.records import SourceRoot
+
+    native = tmp_path / "egodex_native"
+    write_samples(native, seed=6, num_recordings=2, duration_s=1.0, render_video=False)
+    victim = sorted(native.rglob("*.hdf5"))[0]
+    victim.write_bytes(b"not an hdf5 file")
+    uri = _upload(native, "native/egodex-bad")
+    res = ingest_source(
+        tmp_path / "d", "egodex", [SourceRoot(reader="egodex", root=uri)], max_quarantine_fraction=1.0
+    )
+    assert res.recordings == 1 and len(res.quarantined) == 1
+    assert res.quarantined[0].file == f"{uri}/{victim.relative_to(native).as_posix()}"
 
 
-def test_a_missing_root_is_a_clear_error(aws_env, tmp_path):
-    from openego_assets.errors import ReaderError
+def test_an_s3_root_that_holds_nothing_fails_the_ingest_clearly(aws_env, tmp_path):
+    from openego_assets.ingest import IngestError, ingest_source
+    from schemas.records import SourceRoot
 
-    with pytest.raises(ReaderError, match="s3://openego-test/nothing-here"):
-        RemoteRoot(f"s3://{BUCKET}/nothing-here", tmp_path).files()
+    with pytest.raises(IngestError, match="s3://openego-test/nothing-here.*cannot be listed"):
+        ingest_source(tmp_path, "egodex", [SourceRoot(reader="egodex", root=f"s3://{BUCKET}/nothing-here")])
 
 
 def test_duckdb_reads_s3_parquet_through_httpfs(aws_env):
@@ -189,7 +228,9 @@ def test_warehouse_on_s3_ingest_query_serve(aws_env, tmp_path):
             assert fr[f"{hand}_visible"] == list(row[f"{hand}_visible"])
 
 
-def test_a_publish_killed_before_its_pointer_changes_nothing_and_is_cleaned_up(aws_env, tmp_path, monkeypatch):
+def test_a_publish_killed_before_its_pointer_changes_nothing_and_is_cleaned_up(
+    aws_env, tmp_path, monkeypatch
+):
     import pyarrow as pa
 
     from openego_assets import remote_warehouse, warehouse

@@ -1,31 +1,37 @@
-"""Native datasets on S3, read one unit at a time: never copied whole.
+"""Native datasets on S3, streamed one recording at a time: never copied whole.
 
 Every reader reads a local folder tree (h5py, OpenCV and numpy need real files). For an
-`s3://bucket/prefix` root the ingest lists the objects once (key, size, ETag: no content), groups
-them into units — a recording's folder (`unit_depth` path components below the root, 1 for
-HOT3D's, HO-Cap's and HoloAssist's sequence folders) or, for sources with one file pair per
-recording (EgoDex's `<task>/<n>.hdf5` + `.mp4`), a file stem — and streams one unit at a time into
-a scratch folder, together with the root-level files every unit may need (annotation tables,
-calibration), which are fetched once. The reader then discovers and reads the scratch tree as it
-would a local root; the unit's files are deleted before the next unit is fetched, so disk use is
-one unit plus the shared files. Errors and rows name the object's s3:// URL, not the scratch path.
+`s3://bucket/prefix` root the ingest keeps a *skeleton* of it in a cache folder: one LIST of the
+prefix (key, size, modification time), the small files (annotation JSON, calibration, metadata,
+at most `SMALL_FILE_BYTES`) downloaded, every large file a sparse placeholder of its real size and
+modification time (no disk used). Discovery, shard assignment and the shard manifests (path,
+size, mtime, hash of small files) therefore run on the skeleton exactly as on a local root, and an
+unchanged remote shard is skipped without downloading anything. Just before a recording is read,
+the large files it names (`RecordingRef.path`, a file or a folder, and `RecordingRef.files`) are
+streamed in; after the read they become placeholders again, so disk use is one recording plus the
+small files. A placeholder is zeros: a reader that read a large file its ref does not name would
+fail on the file's magic number (HDF5, MP4, NPY, VRS all have one), never read made-up values.
+Rows and errors name the object's s3:// URL (`to_url`), not the cache path.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import pyarrow.fs as pafs
 
 from openego_assets.errors import ReaderError
-from openego_assets.storage import S3Location, parse_s3_uri, s3_filesystem
+from openego_assets.storage import S3Location, is_remote, parse_s3_uri, s3_filesystem
 
 CHUNK = 8 << 20  # bytes per streamed read
-STEM_SUFFIXES = (".hdf5", ".mp4")
+SMALL_FILE_BYTES = 1 << 20  # downloaded into the skeleton (listing-time reads need them)
+_ACTIVE: dict[Path, RemoteRoot] = {}  # skeleton folder -> its root, for to_url / fetched
 
 
 @dataclass(frozen=True)
@@ -35,82 +41,60 @@ class RemoteFile:
     mtime_ns: int
 
 
-@dataclass(frozen=True)
-class RemoteLayout:
-    """How a source's root splits into units: `unit_depth` path components (or "stem": one file
-    pair per recording), and top-level folders every unit needs (`shared`, fetched once)."""
-
-    unit_depth: int | str = 1
-    shared: tuple[str, ...] = ()
-
-
-def unit_of(rel: str, unit_depth: int | str, shared: tuple[str, ...] = ()) -> str | None:
-    """The unit a file belongs to, or None for a shared file (top-level file or shared folder)."""
-    parts = PurePosixPath(rel).parts
-    if parts[0] in shared:
-        return None
-    if unit_depth == "stem":  # a recording is a file pair; everything else (annotations) is shared
-        return str(PurePosixPath(rel).with_suffix("")) if rel.endswith(STEM_SUFFIXES) else None
-    depth = int(unit_depth)
-    return None if len(parts) <= depth else "/".join(parts[:depth])
+def skeleton_dir(cache_dir: str | Path, uri: str) -> Path:
+    return Path(cache_dir) / hashlib.blake2b(uri.rstrip("/").encode(), digest_size=8).hexdigest()
 
 
 class RemoteRoot:
-    """An s3:// root: its listing, its units, and a context that stages one unit locally."""
+    """An s3:// root: its listing and its local skeleton (see the module's docstring)."""
 
-    def __init__(
-        self, uri: str, scratch: Path, layout: RemoteLayout | None = None, fs: pafs.FileSystem | None = None
-    ):
+    def __init__(self, uri: str, cache_dir: str | Path, fs: pafs.FileSystem | None = None):
         self.location: S3Location = parse_s3_uri(uri)
         self.uri = self.location.uri
-        self.scratch = Path(scratch)
-        self.layout = layout or RemoteLayout()
+        self.local = skeleton_dir(cache_dir, self.uri)
         self.fs = fs or s3_filesystem()
-        self._files: list[RemoteFile] | None = None
+        self._files: dict[str, RemoteFile] | None = None
 
-    def files(self) -> list[RemoteFile]:
+    def files(self) -> dict[str, RemoteFile]:
         if self._files is None:
             base = self.location.key("")
             try:
                 infos = self.fs.get_file_info(pafs.FileSelector(base, recursive=True, allow_not_found=False))
-            except (OSError, FileNotFoundError) as e:
+            except OSError as e:  # FileNotFoundError included: the prefix holds nothing
                 raise ReaderError(self.uri, f"cannot list the S3 root ({e})") from e
-            self._files = sorted(
-                (
+            self._files = {
+                f.rel: f
+                for f in (
                     RemoteFile(i.path[len(base) :].lstrip("/"), int(i.size or 0), int(i.mtime_ns or 0))
                     for i in infos
                     if i.type == pafs.FileType.File
-                ),
-                key=lambda f: f.rel,
-            )
+                )
+            }
         return self._files
 
-    def shared(self) -> list[RemoteFile]:
-        return [f for f in self.files() if unit_of(f.rel, self.layout.unit_depth, self.layout.shared) is None]
+    def skeleton(self) -> Path:
+        """Bring the skeleton up to date with the listing; returns its folder (a local root)."""
+        files = self.files()
+        self.local.mkdir(parents=True, exist_ok=True)
+        for f in files.values():
+            dest = self.local / f.rel
+            st = dest.stat() if dest.exists() else None
+            if st is not None and st.st_size == f.size and st.st_mtime_ns == f.mtime_ns:
+                continue
+            if f.size <= SMALL_FILE_BYTES:
+                self._download(f, dest)
+            else:
+                self._placeholder(f, dest)
+        for p in sorted(self.local.rglob("*"), reverse=True):  # gone from the bucket: gone here
+            rel = p.relative_to(self.local).as_posix()
+            if p.is_file() and rel not in files:
+                p.unlink()
+            elif p.is_dir() and not any(p.iterdir()):
+                p.rmdir()
+        _ACTIVE[self.local.resolve()] = self
+        return self.local
 
-    def units(self) -> dict[str, list[RemoteFile]]:
-        out: dict[str, list[RemoteFile]] = {}
-        for f in self.files():
-            u = unit_of(f.rel, self.layout.unit_depth, self.layout.shared)
-            if u is not None:
-                out.setdefault(u, []).append(f)
-        return out
-
-    def url(self, rel: str) -> str:
-        return self.location.url(rel)
-
-    def to_url(self, local: str | Path) -> str:
-        """The s3:// URL of a staged file or folder (anything else is returned as it is)."""
-        try:
-            rel = Path(local).resolve().relative_to(self.scratch.resolve())
-        except ValueError:
-            return str(local)
-        return self.url(rel.as_posix()) if str(rel) != "." else self.uri
-
-    def _fetch(self, f: RemoteFile) -> None:
-        dest = self.scratch / f.rel
-        if dest.exists() and dest.stat().st_size == f.size:
-            return
+    def _download(self, f: RemoteFile, dest: Path) -> None:
         dest.parent.mkdir(parents=True, exist_ok=True)
         part = dest.with_name(dest.name + ".part")
         try:
@@ -120,22 +104,79 @@ class RemoteRoot:
         except OSError as e:
             part.unlink(missing_ok=True)
             raise ReaderError(self.url(f.rel), f"cannot read the object ({e})") from e
+        os.utime(part, ns=(f.mtime_ns, f.mtime_ns))
         part.replace(dest)
 
-    @contextmanager
-    def staged(self, unit: str) -> Iterator[Path]:
-        """The scratch root holding the shared files and this unit's files, removed on exit."""
-        self.scratch.mkdir(parents=True, exist_ok=True)
-        for f in self.shared():
-            self._fetch(f)
-        files = self.units()[unit]
+    def _placeholder(self, f: RemoteFile, dest: Path) -> None:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        with dest.open("wb") as out:
+            out.truncate(f.size)  # sparse: the size is right, no block is written
+        os.utime(dest, ns=(f.mtime_ns, f.mtime_ns))
+
+    def url(self, rel: str) -> str:
+        return self.location.url(rel)
+
+    def rel(self, local: str | Path) -> str | None:
         try:
-            for f in files:
-                self._fetch(f)
-            yield self.scratch
+            rel = Path(local).resolve().relative_to(self.local.resolve()).as_posix()
+        except ValueError:
+            return None
+        return "" if rel == "." else rel
+
+    def large_files_under(self, paths: Iterable[str | Path]) -> list[RemoteFile]:
+        out: dict[str, RemoteFile] = {}
+        for p in paths:
+            rel = self.rel(p)
+            if rel is None:
+                continue
+            for f in self.files().values():
+                if f.size > SMALL_FILE_BYTES and (f.rel == rel or f.rel.startswith(rel + "/") or rel == ""):
+                    out[f.rel] = f
+        return [out[k] for k in sorted(out)]
+
+    @contextmanager
+    def fetched(self, paths: Iterable[str | Path]) -> Iterator[None]:
+        """The large files under `paths` with their real content for the block, placeholders after."""
+        big = self.large_files_under(paths)
+        try:
+            for f in big:
+                self._download(f, self.local / f.rel)
+            yield
         finally:
-            for f in files:
-                (self.scratch / f.rel).unlink(missing_ok=True)
-            top = self.scratch / PurePosixPath(unit).parts[0]
-            if top.is_dir() and not any(p.is_file() for p in top.rglob("*")):
-                shutil.rmtree(top, ignore_errors=True)
+            for f in big:
+                self._placeholder(f, self.local / f.rel)
+
+
+def root_of(path: str | Path) -> RemoteRoot | None:
+    """The remote root whose skeleton holds `path`, if any."""
+    p = Path(path).resolve()
+    for local, root in _ACTIVE.items():
+        if p == local or local in p.parents:
+            return root
+    return None
+
+
+def to_url(path: str | Path | None) -> str | None:
+    """A skeleton path as its s3:// URL; anything else as it is."""
+    if path is None or is_remote(str(path)):
+        return None if path is None else str(path)
+    root = root_of(path)
+    if root is None:
+        return str(path)
+    rel = root.rel(path)
+    return root.uri if not rel else root.url(rel)
+
+
+@contextmanager
+def fetched_for(paths: list[str | Path]) -> Iterator[None]:
+    """Stream in the large files a recording's read needs when they sit in a remote skeleton."""
+    root = next((r for p in paths if (r := root_of(p)) is not None), None)
+    if root is None:
+        yield
+        return
+    with root.fetched(paths):
+        yield
+
+
+def clear(cache_dir: str | Path) -> None:
+    shutil.rmtree(cache_dir, ignore_errors=True)
