@@ -117,9 +117,13 @@ def bind_warehouse(data_dir: str | Path, uri: str | None) -> S3Location | None:
 
 
 def _env(*names: str) -> str | None:
+    """The first set of the AWS SDK's own variables (not platform settings: boto3, s3fs and the
+    AWS CLI read the same ones)."""
     for n in names:
-        if os.environ.get(n):
-            return os.environ[n]
+        if not n.startswith("AWS_"):
+            raise ValueError(f"{n} is not an AWS_* variable")
+        if value := os.environ.get(n):  # AWS_* only
+            return value
     return None
 
 

@@ -134,8 +134,9 @@ def test_a_configured_mano_dir_without_the_files_fails_the_ingest(tmp_path: Path
 
 
 def test_domain_code_reads_no_environment() -> None:
-    # torch's distributed variables and Hugging Face's offline flags are not our settings.
-    allowed = {"WORLD_SIZE", "RANK", "LOCAL_RANK", "HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE"}
+    # torch's distributed variables, Hugging Face's offline flags and the AWS SDK's own AWS_*
+    # credentials/endpoint (openego_assets/storage.py) are not our settings.
+    allowed = {"WORLD_SIZE", "RANK", "LOCAL_RANK", "HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "AWS_"}
     bad = []
     for p in _py_files(*DOMAIN):
         for n, line in enumerate(p.read_text().splitlines(), 1):
