@@ -271,3 +271,28 @@ def test_a_publish_killed_before_its_pointer_changes_nothing_and_is_cleaned_up(
     publish_licenses("v4")
     assert warehouse.read_table(data_dir, "license_manifest").column("notes").to_pylist() == ["v4"]
     assert objects() == 2  # v4 and v3 (kept one publish for readers of the old catalog); orphan gone
+
+
+def test_cli_ingests_an_s3_root_into_an_s3_warehouse_and_queries_it(aws_env, tmp_path):
+    """The command line end to end: `openego ingest --root s3://...` with OPENEGO_WAREHOUSE_URI,
+    then `openego sql` through the catalog (httpfs)."""
+    import os
+    import subprocess
+    import sys
+
+    uri = _upload(real_fixture("hot3d"), "native/hot3d-cli")
+    env = {**os.environ, **aws_env.env, "OPENEGO_WAREHOUSE_URI": f"s3://{BUCKET}/cli-wh"}
+    data_dir = tmp_path / "data"
+    cli = [sys.executable, "-m", "orchestration.cli"]
+    run = subprocess.run(
+        [*cli, "ingest", "--source", "hot3d", "--root", uri, "--data-dir", str(data_dir)],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert storage.warehouse_location(data_dir).uri == f"s3://{BUCKET}/cli-wh"
+    q = subprocess.run(
+        [*cli, "sql", "SELECT count(DISTINCT recording_id), min(raw_uri) FROM recordings", "--data-dir", str(data_dir)],
+        env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert q.returncode == 0, q.stderr
+    assert "2" in q.stdout and f"{uri}/" in q.stdout.replace("\n", "").replace("│", "").replace(" ", "")

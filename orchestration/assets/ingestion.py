@@ -204,6 +204,7 @@ def _read_shards(data_dir, table: str, keys: list[str]):
     "quarantine (with its splits and license row) are published together or not at all.",
 )
 def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
+    openego.settings().bind_warehouse()  # warehouse_uri set: this data dir's Parquet lives on S3
     cfg = openego.platform_config()
     run = _ingest_shards(context, openego)
     recs = _read_shards(cfg.data_dir, "recordings", run.read)

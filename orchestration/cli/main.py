@@ -87,7 +87,7 @@ def _load_config(data_dir: Path) -> PlatformConfig:
     return load_platform_config(Settings.load(data_dir=data_dir, config=path if path.exists() else None))
 
 
-def _ingest_roots(data_dir: Path, source: str, root: Path, add: bool = False) -> list[str]:
+def _ingest_roots(data_dir: Path, source: str, root: Path | str, add: bool = False) -> list[str]:
     """Set `root` as the roots of the source(s) it holds (or add it, `add`); return those sources."""
     from orchestration.resources import config_lock
 
@@ -95,16 +95,23 @@ def _ingest_roots(data_dir: Path, source: str, root: Path, add: bool = False) ->
         return _set_roots(data_dir, source, root, add)
 
 
-def _set_roots(data_dir: Path, source: str, root: Path, add: bool) -> list[str]:
+def _set_roots(data_dir: Path, source: str, root: Path | str, add: bool) -> list[str]:
     from openego_assets.sources import get_reader
+    from openego_assets.storage import is_remote
     from orchestration.resources import save_platform_config
     from schemas.records import SourceRoot
 
     cfg = _load_config(data_dir)
-    root = root.resolve()
-    if not root.exists():
-        raise typer.BadParameter(f"{root} does not exist", param_hint="--root")
+    if is_remote(str(root)):  # an s3:// root: listed (and checked) by the ingest itself
+        root = str(root).rstrip("/")
+        if source == "openego_release":
+            raise typer.BadParameter("the release layout is read from a local folder", param_hint="--root")
+    else:
+        root = Path(root).resolve()
+        if not root.exists():
+            raise typer.BadParameter(f"{root} does not exist", param_hint="--root")
     if source == "openego_release":
+        assert isinstance(root, Path)
         found = sorted({ref.source for ref in get_reader("openego_release").discover(root)})
         if not found:
             raise typer.BadParameter(
@@ -128,6 +135,8 @@ def _set_roots(data_dir: Path, source: str, root: Path, add: bool) -> list[str]:
 
 
 def _same(a: str | Path, b: str | Path) -> bool:
+    if str(a).startswith("s3://") or str(b).startswith("s3://"):
+        return str(a).rstrip("/") == str(b).rstrip("/")
     return Path(a).resolve() == Path(b).resolve()
 
 
@@ -329,7 +338,9 @@ def ingest(
     source: Annotated[
         str, typer.Option(help="Reader: a source id, or openego_release for the release layout.")
     ],
-    root: Annotated[Path, typer.Option(help="The downloaded dataset's folder.")],
+    root: Annotated[
+        str, typer.Option(help="The downloaded dataset's folder, or an s3://bucket/prefix (streamed).")
+    ],
     data_dir: DataDir = None,
     add_root: Annotated[
         bool,
@@ -382,13 +393,15 @@ def ingest(
             raise typer.BadParameter(
                 f"{source} has shards 0..{SHARD_COUNTS[source] - 1}", param_hint="--shard"
             )
+    settings = Settings.load(data_dir=data_dir)
+    settings.bind_warehouse()  # warehouse_uri set: the Parquet goes to S3 (docs/object_storage.md)
     sources = _ingest_roots(data_dir, source, root, add=add_root)
     _materialize(
         data_dir,
         sources,
         max_quarantine_fraction=max_quarantine_fraction,
         shards=shard or None,
-        workers=workers or Settings.load(data_dir=data_dir).ingest_workers,
+        workers=workers or settings.ingest_workers,
         force=force,
     )
     console.print(_summary(data_dir))
