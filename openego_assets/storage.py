@@ -186,3 +186,23 @@ def duckdb_s3_setup(con: duckdb.DuckDBPyConnection) -> None:
         sql_opts += f", ENDPOINT {_sql_str(parsed.netloc or parsed.path)}, URL_STYLE 'path'"
         sql_opts += f", USE_SSL {'true' if parsed.scheme == 'https' else 'false'}"
     con.execute(f"CREATE OR REPLACE TEMPORARY SECRET openego_s3 (TYPE s3, {sql_opts})")
+
+
+def local_copy(uri: str, cache_dir: str | Path) -> Path:
+    """A local file for an s3:// object (a recording's video, for decoders that need a path),
+    downloaded once into `cache_dir` and reused while the object's size and mtime are unchanged."""
+    import hashlib
+
+    fs = s3_filesystem()
+    key = uri[len("s3://") :]
+    info = fs.get_file_info(key)
+    if info.type != pafs.FileType.File:
+        raise FileNotFoundError(f"{uri}: no such object")
+    tag = hashlib.blake2b(f"{uri}|{info.size}|{info.mtime_ns}".encode(), digest_size=10).hexdigest()
+    dest = Path(cache_dir) / f"{tag}{Path(key).suffix}"
+    if not dest.exists():
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(dest) as tmp, fs.open_input_stream(key) as src, open(tmp, "wb") as out:
+            while chunk := src.read(8 << 20):
+                out.write(chunk)
+    return dest

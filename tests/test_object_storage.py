@@ -85,6 +85,12 @@ def test_native_roots_on_s3_ingest_like_local_ones_one_recording_at_a_time(aws_e
         assert all(r["raw_uri"].startswith(uri + "/") for r in recs)
         if source == "egodex":
             assert all(r["video_uri"].startswith(uri + "/") and r["video_uri"].endswith(".mp4") for r in recs)
+            # Decoders get a local copy of an s3:// video (fetched once, then reused).
+            from training.data import resolve_uri
+
+            copy = resolve_uri(recs[0]["video_uri"], remote_dir)
+            assert copy.read_bytes() == (egodex / recs[0]["video_uri"][len(uri) + 1 :]).read_bytes()
+            assert resolve_uri(recs[0]["video_uri"], remote_dir) == copy
         # Large files are placeholders again: the cache holds one recording at most, here none.
         cache = remote_dir / "cache" / "remote"
         assert (

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import pyarrow.compute as pc
 
-from openego_assets import warehouse
+from openego_assets import storage, warehouse
 from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError
@@ -84,6 +84,8 @@ def forward_fill(
 
 
 def resolve_uri(uri: str, data_dir: str | Path) -> Path:
+    if uri.startswith("s3://"):  # a native root on S3: the video is fetched once into the cache
+        return storage.local_copy(uri, Path(data_dir) / "cache" / "remote-videos")
     path = Path(uri[7:] if uri.startswith("file://") else uri)
     if not path.is_absolute() and not path.exists():
         path = Path(data_dir) / path
