@@ -43,10 +43,10 @@ def sources_with_frames(data_dir: str | Path) -> list[str]:
     return sorted({str(f).split("/source=", 1)[1].split("/", 1)[0] for f in files})
 
 
-def frames_fingerprint(files: list[Path]) -> str:
+def frames_fingerprint(data_dir: str | Path, files: list[Path]) -> str:
     h = hashlib.sha256(f"format={_CACHE_FORMAT}|batch={FRAME_BATCH_ROWS}".encode())
     for f in files:
-        h.update(f"{warehouse.file_signature(f)}\n".encode())
+        h.update(f"{warehouse.file_signature(data_dir, f)}\n".encode())
     return h.hexdigest()[:20]
 
 
@@ -83,7 +83,7 @@ def build_serving_frames(data_dir: str | Path, source: str) -> Path:
     """Write (or reuse) the serving copy of one source's hand_frames; returns its path."""
     files = source_files(data_dir, source)
     out_dir = frames_dir(data_dir)
-    final = out_dir / f"{source}-{frames_fingerprint(files)}.arrow"
+    final = out_dir / f"{source}-{frames_fingerprint(data_dir, files)}.arrow"
     if final.exists():
         return final
     rids: list[str] = []
@@ -135,7 +135,8 @@ class ServingFrames:
     def __init__(self, data_dir: str | Path):
         self.data_dir = Path(data_dir)
         self.fingerprint = "|".join(
-            f"{s}:{frames_fingerprint(source_files(data_dir, s))}" for s in sources_with_frames(data_dir)
+            f"{s}:{frames_fingerprint(data_dir, source_files(data_dir, s))}"
+            for s in sources_with_frames(data_dir)
         )
         self._sources: dict[str, _SourceFrames] = {}
         for source in sources_with_frames(data_dir):

@@ -33,7 +33,7 @@ def _input_files_hash(data_dir: str | Path, salt: str, source: str | None) -> st
     h = hashlib.sha256(salt.encode())
     for table in _INPUT_TABLES:
         for f in warehouse.table_files(data_dir, table, source):
-            h.update(f"{table}|{warehouse.file_signature(f)}\n".encode())
+            h.update(f"{table}|{warehouse.file_signature(data_dir, f)}\n".encode())
     return h.hexdigest()[:20]
 
 

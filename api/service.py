@@ -36,7 +36,8 @@ def make_private(data_dir: Path) -> Path:
 
 def current_frames_fingerprint(data_dir: Path) -> str:
     return "|".join(
-        f"{s}:{frames_fingerprint(source_files(data_dir, s))}" for s in sources_with_frames(data_dir)
+        f"{s}:{frames_fingerprint(data_dir, source_files(data_dir, s))}"
+        for s in sources_with_frames(data_dir)
     )
 
 

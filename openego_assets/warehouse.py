@@ -534,14 +534,18 @@ def parquet_file(f: str | Path) -> pq.ParquetFile:
     return pq.ParquetFile(f)
 
 
-def file_signature(f: str | Path) -> str:
-    """What changes when a part file does: a remote part's name is unique to its publish (its size
-    is added for safety); a local one adds size and mtime."""
+def file_signature(data_dir: str | Path, f: str | Path) -> str:
+    """What changes when a part file does, independent of where the data dir is: its path below
+    the warehouse, and its size (and mtime where local; a remote part's name is unique to its
+    publish)."""
     if isinstance(f, str) and f.startswith("s3://"):
         info = storage.s3_filesystem().get_file_info(f[len("s3://") :])
-        return f"{f}|{info.size}"
+        loc = storage.warehouse_location(data_dir)
+        rel = f[len(loc.uri) :].lstrip("/") if loc is not None and f.startswith(loc.uri) else f
+        return f"{rel}|{info.size}"
     st = Path(f).stat()
-    return f"{f}|{st.st_size}|{st.st_mtime_ns}"
+    rel = Path(f).resolve().relative_to(warehouse_dir(data_dir).resolve()).as_posix()
+    return f"{rel}|{st.st_size}|{st.st_mtime_ns}"
 
 
 def read_table(
