@@ -36,25 +36,24 @@ def frames_dir(data_dir: str | Path) -> Path:
 
 
 def source_files(data_dir: str | Path, source: str) -> list[Path]:
-    return sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+    return warehouse.table_files(data_dir, "hand_frames", source)
 
 
 def sources_with_frames(data_dir: str | Path) -> list[str]:
-    base = warehouse.table_dir(data_dir, "hand_frames")
-    return sorted(d.name.split("=", 1)[1] for d in base.glob("source=*") if d.is_dir())
+    files = warehouse.table_files(data_dir, "hand_frames")
+    return sorted({str(f).split("/source=", 1)[1].split("/", 1)[0] for f in files})
 
 
-def frames_fingerprint(files: list[Path]) -> str:
+def frames_fingerprint(data_dir: str | Path, files: list[Path]) -> str:
     h = hashlib.sha256(f"format={_CACHE_FORMAT}|batch={FRAME_BATCH_ROWS}".encode())
     for f in files:
-        st = f.stat()
-        h.update(f"{f.name}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        h.update(f"{warehouse.file_signature(data_dir, f)}\n".encode())
     return h.hexdigest()[:20]
 
 
 def _is_sorted(files: list[Path]) -> bool:
     """Whether the partition is in (recording_id, frame_index) order (reads only those two columns)."""
-    parts = [pq.read_table(f, columns=["recording_id", "frame_index"]) for f in files]
+    parts = [warehouse.read_parquet(f, columns=["recording_id", "frame_index"]) for f in files]
     if not parts:
         return True
     t = pa.concat_tables(parts)
@@ -71,9 +70,11 @@ def _batches(files: list[Path]):
     cols = ["recording_id", *FRAME_COLUMNS]
     if _is_sorted(files):  # the warehouse's promise: stream it with bounded memory
         for f in files:
-            yield from pq.ParquetFile(f).iter_batches(batch_size=FRAME_BATCH_ROWS, columns=cols)
+            yield from warehouse.parquet_file(f).iter_batches(batch_size=FRAME_BATCH_ROWS, columns=cols)
         return
-    table = pa.concat_tables(pq.read_table(f, columns=cols) for f in files)  # not sorted: sort it all
+    table = pa.concat_tables(
+        warehouse.read_parquet(f, columns=cols) for f in files
+    )  # not sorted: sort it all
     order = pc.sort_indices(table, [("recording_id", "ascending"), ("frame_index", "ascending")])
     for k in range(0, table.num_rows, FRAME_BATCH_ROWS):
         yield from table.take(order[k : k + FRAME_BATCH_ROWS]).combine_chunks().to_batches()
@@ -83,7 +84,7 @@ def build_serving_frames(data_dir: str | Path, source: str) -> Path:
     """Write (or reuse) the serving copy of one source's hand_frames; returns its path."""
     files = source_files(data_dir, source)
     out_dir = frames_dir(data_dir)
-    final = out_dir / f"{source}-{frames_fingerprint(files)}.arrow"
+    final = out_dir / f"{source}-{frames_fingerprint(data_dir, files)}.arrow"
     if final.exists():
         return final
     with build_lock(out_dir / f".{source}.build.lock"):  # one builder across worker processes
@@ -142,7 +143,8 @@ class ServingFrames:
     def __init__(self, data_dir: str | Path):
         self.data_dir = Path(data_dir)
         self.fingerprint = "|".join(
-            f"{s}:{frames_fingerprint(source_files(data_dir, s))}" for s in sources_with_frames(data_dir)
+            f"{s}:{frames_fingerprint(data_dir, source_files(data_dir, s))}"
+            for s in sources_with_frames(data_dir)
         )
         self._sources: dict[str, _SourceFrames] = {}
         for source in sources_with_frames(data_dir):

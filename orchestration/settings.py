@@ -30,13 +30,15 @@ YAML_KEYS: dict[str, str] = {
     "model_dir": "model_dir",
     "mano_model_dir": "mano_dir",
     "max_quarantine_fraction": "max_quarantine_fraction",
+    "ingest_workers": "ingest_workers",
+    "detection_workers": "detection_workers",
+    "warehouse_uri": "warehouse_uri",
     "api": "api",
     "annotator_url": "annotator_url",
     "annotator_model": "annotator_model",
     "annotator_timeout_s": "annotator_timeout_s",
     "celery_broker_url": "celery_broker_url",
     "celery_backend_url": "celery_backend_url",
-    "s3_endpoint_url": "s3_endpoint_url",
 }
 
 
@@ -68,15 +70,27 @@ class Settings(BaseSettings):
         default=None, description="bearer key for the endpoint (never logged)"
     )
     annotator_timeout_s: float = Field(default=60.0, gt=0, description="seconds per answer (whole answer)")
-    # Across machines (docs/scale_out.md): the Celery executor's broker and result backend, and the
-    # S3-compatible object store's endpoint (none: AWS's own).
+    # Across machines (docs/scale_out.md): the Celery executor's broker and result backend. (The
+    # object store's endpoint and keys are the AWS SDK's own AWS_* variables: docs/object_storage.md.)
     celery_broker_url: str = Field(
         default="redis://localhost:6379/0", description="Celery broker of the `ingest_sources_celery` job"
     )
     celery_backend_url: str = Field(
         default="redis://localhost:6379/1", description="Celery result backend of the same job"
     )
-    s3_endpoint_url: str | None = Field(default=None, description="S3 endpoint (MinIO, moto, ...)")
+    ingest_workers: int = Field(
+        default=1, ge=1, description="processes running shard runs at once (`openego ingest --workers`)"
+    )
+    detection_workers: int = Field(
+        default=1,
+        ge=1,
+        description="of those, at most this many for sources whose reader runs hand detection",
+    )
+    warehouse_uri: str | None = Field(
+        default=None,
+        description="s3://bucket/prefix for the warehouse's Parquet (default: <data-dir>/warehouse); "
+        "binds the data dir on first use (<data-dir>/warehouse.json), credentials from the AWS environment",
+    )
     # The API's own settings (env OPENEGO_API_*, YAML key `api:`); see api_settings().
     api: dict[str, Any] = Field(default_factory=dict, exclude=True)
 
@@ -90,6 +104,13 @@ class Settings(BaseSettings):
         from_yaml = {field: raw[key] for key, field in YAML_KEYS.items() if key in raw}
         explicit = {k: getattr(first, k) for k in first.model_fields_set}
         return cls(**{**from_yaml, **explicit, "config": path})
+
+    def bind_warehouse(self) -> None:
+        """Bind the data dir to `warehouse_uri` when one is set (an error if bound elsewhere)."""
+        if self.warehouse_uri:
+            from openego_assets.storage import bind_warehouse
+
+            bind_warehouse(self.data_dir, self.warehouse_uri)
 
     def config_file(self) -> Path | None:
         """The YAML file: `config`, else <data-dir>/openego.yaml when it exists, else None."""

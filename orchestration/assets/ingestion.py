@@ -1,9 +1,19 @@
-"""One read pass per source partition (`ingest_source`: recordings, hand frames, primitives,
-quarantine as one multi-asset), then the license manifest and splits assets."""
+"""One read pass per (source, shard) partition (`ingest_source`: recordings, hand frames,
+primitives, quarantine as one multi-asset), then the license manifest and splits assets.
 
+A run may hold a range of shards (a backfill under `shard_backfill`): each step then handles its
+shards one after another, and a shard whose native files did not change is skipped without a read
+(its key is listed under `skipped` in the materialization's metadata)."""
+
+import hashlib
 import json
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 from dagster import (
     AssetCheckResult,
@@ -12,6 +22,8 @@ from dagster import (
     AssetExecutionContext,
     AssetKey,
     AssetSpec,
+    BetaWarning,
+    DataVersion,
     MaterializeResult,
     MetadataValue,
     asset,
@@ -21,10 +33,13 @@ from dagster import (
 from openego_assets import ingest, quality, warehouse
 from openego_assets.annotation import report as primitive_report
 from orchestration.assets.previews import preview_metadata
-from orchestration.partitions import source_partitions
+from orchestration.partitions import parse_partition_key, partition_key, shard_backfill, shard_partitions
 from orchestration.resources import OpenEgoResource
+from schemas.tables import TABLES
 
 GROUP = "ingestion"
+# BackfillPolicy is marked beta; the CLI must not print that warning on every ingest.
+warnings.filterwarnings("ignore", category=BetaWarning, message=r".*backfill_policy.*")
 
 
 def _md_table(rows: list[dict], limit: int = 10) -> MetadataValue:
@@ -91,9 +106,103 @@ INGESTION_CHECK_SPECS = [
 ]
 
 
+def _shards_by_source(context: AssetExecutionContext) -> dict[str, list[int]]:
+    """The run's partitions (one key, or a backfill's range) as shards per source."""
+    out: dict[str, list[int]] = defaultdict(list)
+    for key in context.partition_keys:
+        source, shard = parse_partition_key(key)
+        out[source].append(shard)
+    return dict(out)
+
+
+def _digest(parts: list[str]) -> str:
+    return hashlib.blake2b("|".join(parts).encode(), digest_size=16).hexdigest()
+
+
+@dataclass
+class _RunOutcome:
+    """What one step did over its shards: the ingest results, and the rows of the shards it read."""
+
+    results: list[ingest.StageResult]
+    read: list[str]
+    skipped: list[str]
+    roots: list
+    data_version: DataVersion
+
+
+def _ingest_shards(context: AssetExecutionContext, openego: OpenEgoResource) -> _RunOutcome:
+    cfg = openego.platform_config()
+    results: list[ingest.StageResult] = []
+    read: list[str] = []
+    skipped: list[str] = []
+    roots_all: list = []
+    digests: list[str] = []
+    for source, shard_list in _shards_by_source(context).items():
+        roots = openego.reader_roots(source)
+        roots_all += roots
+        if not roots:
+            context.log.warning(f"no roots configured for {source}: its partitions will be empty")
+        count = 0
+
+        def progress(rid: str, source: str = source) -> None:
+            nonlocal count
+            count += 1
+            if count % 50 == 0:
+                context.log.info(f"{source}: {count} recordings read (last {rid})")
+
+        res = ingest.ingest_source(
+            cfg.data_dir,
+            source,
+            roots,
+            progress,
+            config=cfg,
+            max_quarantine_fraction=openego.quarantine_limit(),
+            config_file=openego.config_file(),
+            shards_wanted=shard_list,
+            force=openego.force,
+        )
+        results.append(res)
+        for k in sorted(res.shards):
+            (skipped if res.shards[k] == "skipped" else read).append(partition_key(source, k))
+            digests.append(f"{partition_key(source, k)}={res.digests[k]}")
+    warehouse.refresh_catalog(cfg.data_dir)
+    return _RunOutcome(results, read, skipped, roots_all, DataVersion(_digest(digests)))
+
+
+def _of_source(t: pa.Table, source: str) -> pa.Table:
+    return t.filter(pc.starts_with(t.column("recording_id"), f"{source}/")) if t.num_rows else t
+
+
+def _previews(data_dir, results: list[ingest.StageResult], recs: pa.Table, frames: pa.Table, log) -> dict:
+    """A few overlay frames and the visibility/quarantine charts per source of the run (keys
+    prefixed by the source when the run covers several)."""
+    out: dict[str, dict] = {"hand_frames": {}, "quarantine": {}}
+    for r in results:
+        got = preview_metadata(
+            data_dir, r.source, _of_source(recs, r.source), _of_source(frames, r.source),
+            [q.reason for q in r.quarantined], log,
+        )  # fmt: skip
+        for asset_name, meta in got.items():
+            out[asset_name].update(
+                {(f"{r.source}_{k}" if len(results) > 1 else k): v for k, v in meta.items()}
+            )
+    return out
+
+
+def _read_shards(data_dir, table: str, keys: list[str]):
+    """The rows of the shards `keys` only (the checks look at what this run published)."""
+    parts = []
+    for key in keys:
+        source, shard = parse_partition_key(key)
+        parts.append(warehouse.read_table(data_dir, table, [source], shard=shard))
+    return pa.concat_tables(parts) if parts else TABLES[table].empty_table()
+
+
 @multi_asset(
     name="ingest_source",
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
+    pool="ingest",
     specs=[
         AssetSpec(
             RAW_RECORDINGS,
@@ -131,40 +240,32 @@ INGESTION_CHECK_SPECS = [
     "quarantine (with its splits and license row) are published together or not at all.",
 )
 def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
+    openego.settings().bind_warehouse()  # warehouse_uri set: this data dir's Parquet lives on S3
     cfg = openego.platform_config()
-    source = context.partition_key
-    roots = openego.reader_roots(source)
-    if not roots:
-        context.log.warning(f"no roots configured for {source}: its partitions will be empty")
-    count = 0
-
-    def progress(rid: str) -> None:
-        nonlocal count
-        count += 1
-        if count % 50 == 0:
-            context.log.info(f"{source}: {count} recordings read (last {rid})")
-
-    res = ingest.ingest_source(
-        cfg.data_dir,
-        source,
-        roots,
-        progress,
-        config=cfg,
-        max_quarantine_fraction=openego.quarantine_limit(),
-        config_file=openego.config_file(),
-    )
-    warehouse.refresh_catalog(cfg.data_dir)
-    recs = warehouse.read_table(cfg.data_dir, "recordings", [source])
-    frames = warehouse.read_table(cfg.data_dir, "hand_frames", [source])
-    prims = warehouse.read_table(cfg.data_dir, "primitives", [source])
+    run = _ingest_shards(context, openego)
+    recs = _read_shards(cfg.data_dir, "recordings", run.read)
+    frames = _read_shards(cfg.data_dir, "hand_frames", run.read)
+    prims = _read_shards(cfg.data_dir, "primitives", run.read)
+    res = ingest.StageResult(",".join(r.source for r in run.results))
+    for r in run.results:
+        res.recordings += r.recordings
+        res.quarantined += r.quarantined
+        for name, n in r.readers.items():
+            res.readers[name] = res.readers.get(name, 0) + n
+    roots = run.roots
+    shard_meta: dict[str, Any] = {
+        "shards_read": MetadataValue.json(run.read),
+        "skipped": MetadataValue.json(run.skipped),
+        "all_skipped": bool(run.skipped) and not run.read,
+    }
     total = res.recordings + len(res.quarantined)
     limit = openego.quarantine_limit()
-    previews = preview_metadata(
-        cfg.data_dir, source, recs, frames, [q.reason for q in res.quarantined], context.log
-    )
+    previews = _previews(cfg.data_dir, run.results, recs, frames, context.log)
     yield MaterializeResult(
         asset_key=RAW_RECORDINGS,
+        data_version=run.data_version,
         metadata={
+            **shard_meta,
             "recordings": res.recordings,
             "roots": MetadataValue.json([r.model_dump() for r in roots]),
             "readers": MetadataValue.json(res.readers),
@@ -178,7 +279,12 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
     yield MaterializeResult(
         asset_key=HAND_FRAMES,
-        metadata={**_frames_metadata(cfg.data_dir, source, frames), **previews["hand_frames"]},
+        data_version=run.data_version,
+        metadata={
+            **shard_meta,
+            **_frames_metadata(cfg.data_dir, run.read, frames),
+            **previews["hand_frames"],
+        },
         check_results=[
             _check(
                 "visible_joints_finite", quality.check_visible_joints_finite(frames), asset_key=HAND_FRAMES
@@ -190,15 +296,18 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             ),
             _check(
                 "bone_lengths_stable",
-                quality.check_bone_lengths_stable(frames, source),
-                AssetCheckSeverity.ERROR if quality.bone_check_is_error(source) else AssetCheckSeverity.WARN,
+                quality.check_bone_lengths_stable(frames, run.results[0].source if run.results else ""),
+                AssetCheckSeverity.ERROR
+                if any(quality.bone_check_is_error(r.source) for r in run.results)
+                else AssetCheckSeverity.WARN,
                 asset_key=HAND_FRAMES,
             ),
         ],
     )
     yield MaterializeResult(
         asset_key=PRIMITIVES,
-        metadata=_primitives_metadata(prims),
+        data_version=run.data_version,
+        metadata={**shard_meta, **_primitives_metadata(prims)},
         check_results=[
             _check(
                 "primitives_inside_recording",
@@ -207,10 +316,12 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             )
         ],
     )
-    yield _primitive_scores_result(cfg.data_dir, source)
+    yield _primitive_scores_result(cfg.data_dir, [r.source for r in run.results], run.data_version)
     yield MaterializeResult(
         asset_key=QUARANTINE,
+        data_version=run.data_version,
         metadata={
+            **shard_meta,
             "quarantined": len(res.quarantined),
             "of_recordings": total,
             "quarantine_reasons": _md_table([{"file": q.file, "reason": q.reason} for q in res.quarantined]),
@@ -230,30 +341,32 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
 
 
-def _primitive_scores_result(data_dir, source: str) -> MaterializeResult:
-    """Distributions and worst examples as metadata; the per-source thresholds as a WARN check."""
+def _primitive_scores_result(data_dir, sources: list[str], version: DataVersion) -> MaterializeResult:
+    """Distributions and worst examples as metadata; the per-source thresholds as a WARN check
+    (over each source of the run: a failing source fails the check and is named)."""
     con = warehouse.connect(data_dir)
     try:
-        summary = primitive_report.summarize(con, source).get(source)
+        summaries = {s: primitive_report.summarize(con, s).get(s) for s in sources}
     finally:
         con.close()
-    if summary is None:
-        outcome = quality.CheckOutcome(True, "no primitives to score", {})
-        meta: dict = {"primitives": 0}
-    else:
-        bad = primitive_report.failures(summary)
-        outcome = quality.CheckOutcome(
-            not bad,
-            "; ".join(bad) or "within thresholds",
-            {k: summary[k] for k in ("actor_ok_share", "boundaries_ok_share", "mean_coverage", "refined")},
-        )
-        meta = {
-            "primitives": summary["primitives"],
-            "by_origin": MetadataValue.json(summary["by_origin"]),
-            "summary": MetadataValue.md(primitive_report.markdown(source, summary)),
+    bad: list[str] = []
+    facts: dict = {}
+    meta: dict = {"primitives": sum(x["primitives"] for x in summaries.values() if x)}
+    for source, summary in summaries.items():
+        if summary is None:
+            continue
+        bad += [f"{source}: {b}" for b in primitive_report.failures(summary)]
+        facts[source] = {
+            k: summary[k] for k in ("actor_ok_share", "boundaries_ok_share", "mean_coverage", "refined")
         }
+        meta[f"{source}_by_origin"] = MetadataValue.json(summary["by_origin"])
+        meta[f"{source}_summary"] = MetadataValue.md(primitive_report.markdown(source, summary))
+    outcome = quality.CheckOutcome(
+        not bad, "; ".join(bad) or ("within thresholds" if facts else "no primitives to score"), facts
+    )
     return MaterializeResult(
         asset_key=PRIMITIVE_SCORES,
+        data_version=version,
         metadata=meta,
         check_results=[
             _check(
@@ -266,7 +379,7 @@ def _primitive_scores_result(data_dir, source: str) -> MaterializeResult:
     )
 
 
-def _frames_metadata(data_dir, source: str, t) -> dict:
+def _frames_metadata(data_dir, keys: list[str], t) -> dict:
     rows = t.num_rows
     f = warehouse.hand_frames_from_arrow(t)
     coverage = {
@@ -282,7 +395,9 @@ def _frames_metadata(data_dir, source: str, t) -> dict:
         "right_wrist_mean_m": MetadataValue.json(
             [round(float(x), 4) for x in wrist.mean(0)] if len(wrist) else []
         ),
-        "path": MetadataValue.path(str(warehouse.partition_dir(data_dir, "hand_frames", source))),
+        "paths": MetadataValue.json(
+            [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
+        ),
     }
 
 
@@ -302,38 +417,49 @@ def _primitives_metadata(t) -> dict:
 
 @asset(
     group_name=GROUP,
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
     deps=[RAW_RECORDINGS],
     check_specs=[AssetCheckSpec("every_source_licensed", asset="license_manifest")],
     description="The source's license: id, URL, attribution, commercial use, derivatives, redistribution.",
 )
 def license_manifest(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
-    source = context.partition_key
-    ingest.write_license_manifest(cfg.data_dir, source)
+    sources = sorted(_shards_by_source(context))
+    for source in sources:
+        ingest.write_license_manifest(cfg.data_dir, source)  # rewritten only if it changed
     warehouse.refresh_catalog(cfg.data_dir)
     manifest = warehouse.read_table(cfg.data_dir, "license_manifest")
-    recs = warehouse.read_table(cfg.data_dir, "recordings")
-    row = manifest.filter(pc.equal(manifest.column("source"), source)).to_pylist()[0]
+    recs = warehouse.read_table(cfg.data_dir, "recordings", sources)
+    rows = manifest.filter(pc.is_in(manifest.column("source"), pa.array(sources))).to_pylist()
+    meta = {k: (v if not isinstance(v, bool) else bool(v)) for k, v in rows[0].items() if k != "source"}
     return MaterializeResult(
-        metadata={k: (v if not isinstance(v, bool) else bool(v)) for k, v in row.items() if k != "source"},
+        metadata={**meta, "sources": MetadataValue.json(sources)},
         check_results=[_check("every_source_licensed", quality.check_sources_licensed(recs, manifest))],
     )
 
 
 @asset(
     group_name=GROUP,
-    partitions_def=source_partitions,
+    partitions_def=shard_partitions,
+    backfill_policy=shard_backfill,
     deps=[RAW_RECORDINGS],
     check_specs=[AssetCheckSpec("splits_disjoint", asset="splits")],
-    description="Deterministic train/held-out split (10% held out by hash of recording id and seed).",
+    description="Deterministic train/held-out split (10% held out by hash of recording id and seed), per "
+    "shard; a shard whose rows and split settings did not change is not read again.",
 )
 def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
-    source = context.partition_key
-    t = ingest.write_splits(cfg.data_dir, source, cfg)
+    recomputed: list[str] = []
+    skipped: list[str] = []
+    for source, shard_list in _shards_by_source(context).items():
+        for shard in shard_list:
+            t = ingest.write_splits(cfg.data_dir, source, cfg, shard)
+            (skipped if t is None else recomputed).append(partition_key(source, shard))
     warehouse.refresh_catalog(cfg.data_dir)
-    recs = warehouse.read_table(cfg.data_dir, "recordings", [source])
+    keys = list(context.partition_keys)
+    t = _read_shards(cfg.data_dir, "splits", keys)
+    recs = _read_shards(cfg.data_dir, "recordings", keys)
     counts = ingest.split_counts(t)
     return MaterializeResult(
         metadata={
@@ -341,6 +467,8 @@ def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> Material
             "heldout": counts.get("heldout", 0),
             "seed": cfg.split_seed,
             "split_by": cfg.split_by,
+            "recomputed": MetadataValue.json(recomputed),
+            "skipped": MetadataValue.json(skipped),
             "config": MetadataValue.json(
                 json.loads(cfg.model_dump_json(include={"heldout_fraction", "split_seed", "split_by"}))
             ),

@@ -87,7 +87,7 @@ def _load_config(data_dir: Path) -> PlatformConfig:
     return load_platform_config(Settings.load(data_dir=data_dir, config=path if path.exists() else None))
 
 
-def _ingest_roots(data_dir: Path, source: str, root: Path, add: bool = False) -> list[str]:
+def _ingest_roots(data_dir: Path, source: str, root: Path | str, add: bool = False) -> list[str]:
     """Set `root` as the roots of the source(s) it holds (or add it, `add`); return those sources."""
     from orchestration.resources import config_lock
 
@@ -95,16 +95,23 @@ def _ingest_roots(data_dir: Path, source: str, root: Path, add: bool = False) ->
         return _set_roots(data_dir, source, root, add)
 
 
-def _set_roots(data_dir: Path, source: str, root: Path, add: bool) -> list[str]:
+def _set_roots(data_dir: Path, source: str, root: Path | str, add: bool) -> list[str]:
     from openego_assets.sources import get_reader
+    from openego_assets.storage import is_remote
     from orchestration.resources import save_platform_config
     from schemas.records import SourceRoot
 
     cfg = _load_config(data_dir)
-    root = root.resolve()
-    if not root.exists():
-        raise typer.BadParameter(f"{root} does not exist", param_hint="--root")
+    if is_remote(str(root)):  # an s3:// root: listed (and checked) by the ingest itself
+        root = str(root).rstrip("/")
+        if source == "openego_release":
+            raise typer.BadParameter("the release layout is read from a local folder", param_hint="--root")
+    else:
+        root = Path(root).resolve()
+        if not root.exists():
+            raise typer.BadParameter(f"{root} does not exist", param_hint="--root")
     if source == "openego_release":
+        assert isinstance(root, Path)
         found = sorted({ref.source for ref in get_reader("openego_release").discover(root)})
         if not found:
             raise typer.BadParameter(
@@ -128,6 +135,8 @@ def _set_roots(data_dir: Path, source: str, root: Path, add: bool) -> list[str]:
 
 
 def _same(a: str | Path, b: str | Path) -> bool:
+    if str(a).startswith("s3://") or str(b).startswith("s3://"):
+        return str(a).rstrip("/") == str(b).rstrip("/")
     return Path(a).resolve() == Path(b).resolve()
 
 
@@ -242,6 +251,9 @@ def _materialize(
     *,
     max_quarantine_fraction: float | None = None,
     what: str = "ingest",
+    shards: list[int] | None = None,
+    workers: int = 1,
+    force: bool = False,
 ) -> list[str]:
     """Materialize each source; on a failure or an interrupt say which sources were published and exit."""
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -260,17 +272,29 @@ def _materialize(
             def on_source(s: str) -> None:
                 bar.update(task, description=f"materializing ingest_source → licenses → splits [{s}]")
 
-            for s in sources:
-                materialize_sources(
-                    data_dir,
-                    [s],
-                    on_source=on_source,
-                    log_level="CRITICAL",  # a failure is reported once, below, cause first
-                    max_quarantine_fraction=max_quarantine_fraction,
-                )
+            from orchestration.settings import Settings
+
+            settings = Settings.load(data_dir=data_dir)
+
+            def on_published(s: str) -> None:
                 published.append(s)
                 console.print(f"published {s}")
                 bar.advance(task)
+
+            # Source by source in one process; with --workers N all sources' shard runs at once.
+            for group in [[s] for s in sources] if workers <= 1 else [sources]:
+                materialize_sources(
+                    data_dir,
+                    group,
+                    on_source=on_source,
+                    on_published=on_published,
+                    log_level="CRITICAL",  # a failure is reported once, below, cause first
+                    max_quarantine_fraction=max_quarantine_fraction,
+                    shards=shards,
+                    workers=workers,
+                    detection_workers=settings.detection_workers,
+                    force=force,
+                )
     except MaterializationFailed as e:
         rest = [s for s in sources if s not in published]
         _fail(
@@ -314,7 +338,9 @@ def ingest(
     source: Annotated[
         str, typer.Option(help="Reader: a source id, or openego_release for the release layout.")
     ],
-    root: Annotated[Path, typer.Option(help="The downloaded dataset's folder.")],
+    root: Annotated[
+        str, typer.Option(help="The downloaded dataset's folder, or an s3://bucket/prefix (streamed).")
+    ],
     data_dir: DataDir = None,
     add_root: Annotated[
         bool,
@@ -323,28 +349,60 @@ def ingest(
     max_quarantine_fraction: Annotated[
         float | None,
         typer.Option(
-            help="Fail (publish nothing) when more than this fraction of a source's recordings is "
-            "quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
+            help="Fail (publish nothing of the shard) when more than this fraction of a shard's "
+            "recordings is quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
         ),
     ] = None,
+    shard: Annotated[
+        list[int] | None,
+        typer.Option(help="Ingest only this shard of the source (repeatable) [default: all its shards]."),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Worker processes running shard runs at once (1: in this process) "
+            "[default: $OPENEGO_INGEST_WORKERS or 1].",
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Re-read shards whose native files did not change.")
+    ] = False,
 ) -> None:
-    """Ingest a dataset through the Dagster assets; re-ingesting replaces that source's rows.
+    """Ingest a dataset through the Dagster assets: a backfill over every shard of the source.
 
-    ROOT becomes the source's only root (`--add-root` adds it). Each source is published whole or
-    not at all; a failure or Ctrl-C/SIGTERM stops the command with a non-zero exit and says which
-    sources were published."""
+    ROOT becomes the source's only root (`--add-root` adds it). Each shard is published whole or
+    not at all, and a shard whose native files did not change since its last ingest is skipped
+    without reading them; a failure or Ctrl-C/SIGTERM stops the command with a non-zero exit and
+    says which sources were published."""
     data_dir = _data_dir(data_dir)
+    from openego_assets.shards import SHARD_COUNTS
     from openego_assets.sources import READERS
+    from orchestration.settings import Settings
 
     if source not in READERS:
         raise typer.BadParameter(
             f"unknown reader {source!r}; known: {', '.join(sorted(READERS))}", param_hint="--source"
         )
+    if shard and source not in SHARD_COUNTS:
+        raise typer.BadParameter(
+            "--shard needs a single source (the release reader ingests several)", param_hint="--shard"
+        )
+    for k in shard or []:
+        if not 0 <= k < SHARD_COUNTS[source]:
+            raise typer.BadParameter(
+                f"{source} has shards 0..{SHARD_COUNTS[source] - 1}", param_hint="--shard"
+            )
+    settings = Settings.load(data_dir=data_dir)
+    settings.bind_warehouse()  # warehouse_uri set: the Parquet goes to S3 (docs/object_storage.md)
     sources = _ingest_roots(data_dir, source, root, add=add_root)
     _materialize(
         data_dir,
         sources,
         max_quarantine_fraction=max_quarantine_fraction,
+        shards=shard or None,
+        workers=workers or settings.ingest_workers,
+        force=force,
     )
     console.print(_summary(data_dir))
 
