@@ -16,10 +16,11 @@ x-openego-env: &openego-env
   OPENEGO_CONFIG: /config/openego.yaml
   OPENEGO_CELERY_BROKER_URL: redis://redis:6379/0
   OPENEGO_CELERY_BACKEND_URL: redis://redis:6379/1
-  # The object store: the platform's `s3_endpoint_url` setting, and the same endpoint and keys in
-  # AWS's own variables for boto3/s3fs.
-  OPENEGO_S3_ENDPOINT_URL: http://object-store:9000
+  # The warehouse's Parquet lives in the object store (docs/object_storage.md); its endpoint and
+  # keys are the AWS SDK's own variables, read by pyarrow, s3fs and DuckDB's httpfs alike.
+  OPENEGO_WAREHOUSE_URI: s3://openego/warehouse
   AWS_ENDPOINT_URL_S3: http://object-store:9000
+  AWS_REGION: us-east-1
   AWS_ACCESS_KEY_ID: ${OPENEGO_S3_ACCESS_KEY:-openego}
   AWS_SECRET_ACCESS_KEY: ${OPENEGO_S3_SECRET_KEY:-openego-secret}
 
@@ -30,8 +31,8 @@ x-dagster-depends: &dagster-depends
     condition: service_healthy
   redis:
     condition: service_healthy
-  object-store:
-    condition: service_healthy
+  object-store-bucket:
+    condition: service_completed_successfully
   dagster-migrate:
     condition: service_completed_successfully
 
@@ -82,6 +83,20 @@ services:
       interval: 5s
       timeout: 5s
       retries: 10
+
+  # Creates the warehouse's bucket, once (OPENEGO_WAREHOUSE_URI names it).
+  object-store-bucket:
+    image: minio/mc:latest
+    depends_on:
+      object-store:
+        condition: service_healthy
+    entrypoint: ["/bin/sh", "-c"]
+    command:
+      - mc alias set store http://object-store:9000 "$$AWS_ACCESS_KEY_ID" "$$AWS_SECRET_ACCESS_KEY" && mc mb --ignore-existing store/openego
+    environment:
+      AWS_ACCESS_KEY_ID: ${OPENEGO_S3_ACCESS_KEY:-openego}
+      AWS_SECRET_ACCESS_KEY: ${OPENEGO_S3_SECRET_KEY:-openego-secret}
+    restart: "no"
 
   # Creates (or upgrades) the Dagster tables in Postgres, once, before anything else uses them.
   dagster-migrate:

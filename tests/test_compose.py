@@ -31,6 +31,7 @@ def test_compose_file_is_valid_and_has_the_stack():
         "postgres",
         "redis",
         "object-store",
+        "object-store-bucket",
         "dagster-migrate",
         "dagster-webserver",
         "dagster-daemon",
@@ -68,7 +69,7 @@ def test_compose_stack_is_wired_together(monkeypatch):
                 assert "healthcheck" in services[dep], f"{name} waits for {dep}, which has no healthcheck"
     for name in ("dagster-webserver", "dagster-daemon", "celery-worker"):
         deps = services[name]["depends_on"]
-        assert {"postgres", "redis", "object-store"} <= set(deps), name
+        assert {"postgres", "redis", "object-store-bucket"} <= set(deps), name  # the store, with its bucket
         assert deps["dagster-migrate"]["condition"] == "service_completed_successfully", name
     assert services["dagster-migrate"]["command"] == ["dagster", "instance", "migrate"]
 
@@ -92,16 +93,19 @@ def test_compose_stack_is_wired_together(monkeypatch):
             and env[var] == services["dagster-daemon"]["environment"][var]
         )
     assert env["DAGSTER_POSTGRES_HOST"] in services
-    assert urlparse(env["OPENEGO_S3_ENDPOINT_URL"]).hostname == "object-store"
-    assert env["AWS_ENDPOINT_URL_S3"] == env["OPENEGO_S3_ENDPOINT_URL"]
-    # The platform settings read that environment (the executor's broker, the S3 endpoint).
+    assert urlparse(env["AWS_ENDPOINT_URL_S3"]).hostname == "object-store"
+    # The warehouse's bucket is made before any Dagster service starts.
+    bucket = urlparse(env["OPENEGO_WAREHOUSE_URI"]).netloc
+    init = services["object-store-bucket"]
+    assert f"store/{bucket}" in " ".join(init["command"]) and init["restart"] == "no"
+    # The platform settings read that environment (the executor's broker, the warehouse URI).
     from orchestration.settings import Settings
 
-    for var in ("OPENEGO_CELERY_BROKER_URL", "OPENEGO_CELERY_BACKEND_URL", "OPENEGO_S3_ENDPOINT_URL"):
+    for var in ("OPENEGO_CELERY_BROKER_URL", "OPENEGO_CELERY_BACKEND_URL", "OPENEGO_WAREHOUSE_URI"):
         monkeypatch.setenv(var, env[var])
     settings = Settings.load()
-    assert (settings.celery_broker_url, settings.celery_backend_url, settings.s3_endpoint_url) == (
+    assert (settings.celery_broker_url, settings.celery_backend_url, settings.warehouse_uri) == (
         "redis://redis:6379/0",
         "redis://redis:6379/1",
-        "http://object-store:9000",
+        "s3://openego/warehouse",
     )
