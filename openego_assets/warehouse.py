@@ -529,11 +529,11 @@ def read_parquet(f: str | Path, **kwargs) -> pa.Table:
     return pq.read_table(f, **kwargs)
 
 
-def parquet_file(f: str | Path) -> pq.ParquetFile:
+def parquet_file(f: str | Path, **kwargs) -> pq.ParquetFile:
     """A part file opened for streaming (row groups read as they are asked for)."""
     if isinstance(f, str) and f.startswith("s3://"):
-        return pq.ParquetFile(storage.s3_filesystem().open_input_file(f[len("s3://") :]))
-    return pq.ParquetFile(f)
+        return pq.ParquetFile(storage.s3_filesystem().open_input_file(f[len("s3://") :]), **kwargs)
+    return pq.ParquetFile(f, **kwargs)
 
 
 def file_signature(data_dir: str | Path, f: str | Path) -> str:

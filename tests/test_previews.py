@@ -43,7 +43,10 @@ def test_materialization_metadata_has_overlay_frames_and_charts(release_sample, 
     )
     resource = OpenEgoResource(config_path=str(save_platform_config(cfg, tmp_path / "openego.yaml")))
     result = materialize(
-        INGESTION_ASSETS, partition_key="hocap", resources={"openego": resource}, instance=dagster_instance
+        INGESTION_ASSETS,
+        partition_key="hocap-000",
+        resources={"openego": resource},
+        instance=dagster_instance,
     )
     assert result.success
     mats = {m.asset_key: m for m in result.asset_materializations_for_node("ingest_source")}
@@ -78,7 +81,7 @@ def test_a_preview_that_cannot_be_drawn_is_a_warning_and_a_reason_not_a_failure(
     build_viewer_warehouse(tmp_path)
     recs = warehouse.read_table(tmp_path, "recordings", ["hocap"])
     frames = warehouse.read_table(tmp_path, "hand_frames", ["hocap"])
-    for f in warehouse.partition_dir(tmp_path, "hand_frames", "hocap").glob("*.parquet"):
+    for f in warehouse.table_files(tmp_path, "hand_frames", "hocap"):
         f.write_bytes(b"not parquet")  # what the preview reads after publish is broken
     log = _Log()
     meta = preview_metadata(tmp_path, "hocap", recs, frames, ["bad file"], log)

@@ -127,17 +127,16 @@ def test_stream_reads_the_sharded_layout_and_row_groups_split_inside_recordings(
     d = tmp_path / "wh"
     shutil.copytree(wh, d, ignore=shutil.ignore_patterns("cache", "models"))
     base = warehouse.table_dir(d, "hand_frames")
-    for src, f in hand_frame_files(d):
+    for n, (src, f) in enumerate(hand_frame_files(d)):
         table = pq.read_table(f)
         f.unlink()
         ids = table.column("recording_id").to_pylist()
         cut = ids.index(ids[-1])  # the last recording goes to shard 1
         for k, part in enumerate([table.slice(0, cut), table.slice(cut)]):
-            out = base / f"source={src}" / f"shard={k}" / "part-00000.parquet"
+            out = base / f"source={src}" / f"shard={k}" / f"part-{n:05d}.parquet"
             out.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(part, out, row_group_size=50)
     assert all("shard=" in str(f) for _, f in hand_frame_files(d))
-    # (warehouse.read_table, and so load_store, reads source=<id>/*.parquet only: compare with the original)
     mem = _memory_windows(TrainConfig(data_dir=str(wh), **TINY))
     loader = StreamLoader(TrainConfig(data_dir=str(d), **TINY), buffer_recordings=1)
     _assert_same_windows(mem, _stream_windows(loader, 5))
@@ -147,7 +146,10 @@ def test_stream_reads_the_sharded_layout_and_row_groups_split_inside_recordings(
 def test_stream_rejects_rows_of_a_recording_that_are_not_contiguous(wh: Path, tmp_path: Path) -> None:
     d = tmp_path / "wh"
     shutil.copytree(wh, d, ignore=shutil.ignore_patterns("cache", "models"))
-    src, f = hand_frame_files(d)[0]
+    # a file of a shard that holds two recordings at least
+    f = next(
+        f for _, f in hand_frame_files(d) if len(set(pq.read_table(f).column("recording_id").to_pylist())) > 1
+    )
     table = pq.read_table(f)
     ids = table.column("recording_id").to_pylist()
     first = ids.count(ids[0])

@@ -41,7 +41,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 import torch
 
 from openego_assets import warehouse
@@ -80,14 +79,11 @@ _DEFAULT_FILL = np.array([0.0, 0.1, 0.45])  # as data.ResampledStore.fill_value
 
 
 def hand_frame_files(data_dir: str | Path, sources: list[str] | None = None) -> list[tuple[str, Path]]:
-    """(source, file) of every hand_frames Parquet file, sorted by path; temp folders skipped."""
-    base = warehouse.table_dir(data_dir, "hand_frames")
+    """(source, file) of every hand_frames part file (every shard; local paths or s3:// URLs),
+    sorted by path."""
     out = []
-    for f in sorted(base.rglob("*.parquet")):
-        parts = f.relative_to(base).parts
-        if any(p.startswith(".") for p in parts):
-            continue
-        src = next((p.split("=", 1)[1] for p in parts[:-1] if p.startswith("source=")), None)
+    for f in warehouse.table_files(data_dir, "hand_frames"):
+        src = next((p.split("=", 1)[1] for p in str(f).split("/") if p.startswith("source=")), None)
         if src is None:
             raise ReaderError(str(f), "hand_frames file outside a source=<id> folder")
         if sources is None or src in sources:
@@ -113,7 +109,7 @@ class ReadUnit:
 
 def read_units(path: Path) -> list[ReadUnit]:
     """Split a file into runs of row groups, merging neighbours that share a boundary recording."""
-    meta = pq.ParquetFile(path).metadata
+    meta = warehouse.parquet_file(path).metadata
     col = meta.schema.to_arrow_schema().get_field_index("recording_id")
     units: list[list] = []  # [row groups, first, last]
     for g in range(meta.num_row_groups):
@@ -145,7 +141,7 @@ def iter_recording_rows(
             continue
         current: str | None = None
         pieces: list[pa.Table] = []
-        pf = pq.ParquetFile(unit.path, read_dictionary=["recording_id"])  # ids as small ints
+        pf = warehouse.parquet_file(unit.path, read_dictionary=["recording_id"])  # ids as small ints
         for rb in pf.iter_batches(
             batch_size=_READ_BATCH_ROWS, row_groups=list(unit.row_groups), columns=_COLUMNS
         ):
@@ -309,7 +305,7 @@ class StreamLoader:
             raise ValueError(f"{self.data_dir}: no training recordings in the splits table")
         fill = np.where(cnt[:, None] > 0, tot / np.maximum(cnt, 1)[:, None], _DEFAULT_FILL).astype(np.float32)
         std = float(np.sqrt(max(s2 / n_vis - (s1 / n_vis) ** 2, 0.0))) if n_vis else 0.1
-        hf_rows = sum(pq.ParquetFile(f).metadata.num_rows for _, f in self.files)
+        hf_rows = sum(warehouse.parquet_file(f).metadata.num_rows for _, f in self.files)
         counts = {
             "recordings": n_recordings,
             "hand_frames": hf_rows,

@@ -15,10 +15,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.dataset as ds
 
-from openego_assets import warehouse
+from openego_assets import shards, warehouse
 from openego_assets.recording import HandFrames
 from schemas.records import Primitive, Recording
 from schemas.tables import HAND_FRAMES
@@ -76,14 +74,17 @@ class Episode:
 
 
 def _hand_frames(data_dir: str | Path, source: str, recording_ids: Sequence[str]) -> pa.Table:
-    files = [
-        str(f) for f in sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
+    """The rows of `recording_ids`, read from their shards' files only (local or s3://)."""
+    wanted = sorted(set(recording_ids))
+    by_shard: dict[int, list[str]] = {}
+    for rid in wanted:
+        by_shard.setdefault(shards.recording_shard(rid), []).append(rid)
+    parts = [
+        warehouse.read_parquet(f, schema=HAND_FRAMES, filters=[("recording_id", "in", rids)])
+        for k, rids in sorted(by_shard.items())
+        for f in warehouse.table_files(data_dir, "hand_frames", source, k)
     ]
-    if not files:
-        return HAND_FRAMES.empty_table()
-    dataset = ds.dataset(files, schema=HAND_FRAMES, format="parquet")
-    table = dataset.to_table(filter=pc.field("recording_id").isin(list(recording_ids)))
-    return table.combine_chunks()
+    return pa.concat_tables(parts).combine_chunks() if parts else HAND_FRAMES.empty_table()
 
 
 def _frames_of(table: pa.Table) -> tuple[HandFrames, np.ndarray]:

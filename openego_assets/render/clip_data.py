@@ -8,9 +8,8 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from openego_assets import warehouse
+from openego_assets import shards, warehouse
 from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.render.overlay import Frame
 from schemas.joints import NUM_JOINTS
@@ -75,15 +74,14 @@ def recording_frames(
     data_dir: str | Path, source: str, recording_id: str, t_start: float, t_end: float
 ) -> pa.Table:
     """hand_frames rows of one recording with t_start <= t_s <= t_end, in frame order."""
-    files = sorted(warehouse.partition_dir(data_dir, "hand_frames", source).glob("*.parquet"))
-    if not files:
+    filters = [("recording_id", "=", recording_id), ("t_s", ">=", t_start), ("t_s", "<=", t_end)]
+    parts = [  # the recording's shard only (local or s3:// files)
+        warehouse.read_parquet(f, schema=TABLES["hand_frames"], filters=filters)
+        for f in warehouse.table_files(data_dir, "hand_frames", source, shards.recording_shard(recording_id))
+    ]
+    if not parts:
         return TABLES["hand_frames"].empty_table()
-    t = pq.read_table(
-        files,
-        schema=TABLES["hand_frames"],
-        filters=[("recording_id", "=", recording_id), ("t_s", ">=", t_start), ("t_s", "<=", t_end)],
-    )
-    return t.sort_by("frame_index")
+    return pa.concat_tables(parts).sort_by("frame_index")
 
 
 def sample_indices(n: int, k: int) -> list[int]:
