@@ -12,7 +12,8 @@ Who is to blame decides what happens:
 - bad data (`ReaderError`: this file, this reason) quarantines that recording, the rest goes on;
 - a shared file many recordings depend on (`SharedFileError`), a missing hand or MANO model, a
   root that is gone or unreadable, a reader bug: `IngestError`, nothing of the source is published;
-- more than `max_quarantine_fraction` of a shard's recordings quarantined: `IngestError` too;
+- more than `max_quarantine_fraction` of the source's recordings quarantined (checked before each
+  shard is published): `IngestError` too, that shard not published;
 - the code's shard count of the source differs from the warehouse's: `IngestError` (re-shard).
 """
 
@@ -381,8 +382,8 @@ def ingest_source(
     unless `force`.
 
     Raises IngestError for anything that is not one recording's bad data (the failing shard is not
-    published; shards published before it stay), when more than `max_quarantine_fraction` of a
-    shard's recordings were quarantined, and when the source's shard count changed."""
+    published; shards published before it stay), when more than `max_quarantine_fraction` of the
+    source's recordings were quarantined, and when the source's shard count changed."""
     config = config or PlatformConfig()
     result = StageResult(source)
     count = shards.shard_count(source)

@@ -338,8 +338,8 @@ def ingest(
     max_quarantine_fraction: Annotated[
         float | None,
         typer.Option(
-            help="Fail (publish nothing of the shard) when more than this fraction of a shard's "
-            "recordings is quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
+            help="Fail (publish nothing of the shard being read) when more than this fraction of the "
+            "source's recordings is quarantined [default: $OPENEGO_MAX_QUARANTINE_FRACTION or 0.5]."
         ),
     ] = None,
     shard: Annotated[
