@@ -233,3 +233,17 @@ def test_splits_of_an_unchanged_shard_are_not_read_again(egodex_root, tmp_path, 
     assert reads == [("recordings", ("egodex",), shard)]  # only that shard's recordings
     assert t is not None and t["split"].to_pylist() == ["heldout"]
     assert ingest.write_splits(data_dir, "egodex", new_cfg, shard) is None  # and now it is current
+
+
+def test_a_sources_backfill_is_cut_into_range_runs():
+    from orchestration.assets.ingestion import ingest_source
+    from orchestration.runner import shard_runs
+
+    assert ingest_source.backfill_policy.max_partitions_per_run == 32
+    runs = shard_runs("egodex")
+    assert [len(r) for r in runs] == [32] * 4 and runs[0][0] == "egodex-000" and runs[-1][-1] == "egodex-127"
+    assert [len(r) for r in shard_runs("egodex", workers=8)] == [16] * 8
+    assert shard_runs("hot3d", workers=2) == [["hot3d-000", "hot3d-001"], ["hot3d-002", "hot3d-003"]]
+    # Only contiguous keys share a run (a run is a key range).
+    assert shard_runs("egodex", [1, 2, 3, 50]) == [["egodex-001", "egodex-002", "egodex-003"], ["egodex-050"]]
+    assert shard_runs("hocap", []) == []
