@@ -14,11 +14,13 @@
    frames/s per core (frames / wall / N), scaling efficiency ((fps_N / fps_1) / N), peak RSS of
    any single worker process (psutil over the process tree, sampled in a thread), bytes per frame
    (hand_frames Parquet bytes / frames; also the whole warehouse).
-3. Incremental: 1% of the episodes rewritten with other values (sizes stay, hashes change), the
-   same command run again on the last (most workers) warehouse; its time as a fraction of the full
-   ingest (target <= 5%) and the shards it re-read and skipped (the `shards_read`/`skipped`
-   metadata of the hand_frames materializations). Twice: the changed episodes scattered at random
-   (they land in most shards: a shard is re-read whole) and clustered in as few shards as 1% fills.
+3. Incremental: the same command run again on the last (most workers) warehouse, its time as a
+   fraction of the full ingest (target <= 5%) and the shards it re-read and skipped (the
+   `shards_read`/`skipped` metadata of the hand_frames materializations). First with nothing
+   changed (every shard skipped: the command's fixed cost), then after 1% of the episodes were
+   rewritten with other values (same sizes, new mtimes and values): scattered at random (1% of
+   38k episodes lands in most of the 128 shards, and a shard is re-read whole), then clustered in
+   as few shards as 1% fills. The corpus is restored afterwards.
 4. DuckDB through the catalog (`warehouse.connect`): one recording's joints, one task's frame
    count, the mean visible fraction per hand over the whole table; median of 5 runs each.
 5. Extrapolation to EgoDex's 119.6M frames: cores for a one-hour rebuild at the per-core rate of
@@ -488,8 +490,11 @@ def run(args: argparse.Namespace) -> dict:
         try:
             # One after the other on the same warehouse: the second change starts from the first's
             # re-ingest, so no re-ingest of the restored corpus is needed in between.
-            for k, layout in enumerate(("scattered", "clustered")):
-                changed = pick_changed(episodes, layout == "clustered", args.seed)
+            # "unchanged": nothing changed, every shard skipped: the command's fixed cost.
+            for k, layout in enumerate(("unchanged", "scattered", "clustered")):
+                changed = (
+                    [] if layout == "unchanged" else pick_changed(episodes, layout == "clustered", args.seed)
+                )
                 touched.update(changed)
                 write_episodes(corpus, changed, args.episode_frames, args.seed + 1 + k, args.skeleton, 1)
                 since = time.time()
@@ -549,9 +554,13 @@ def markdown(r: dict) -> str:
     lines.append(f"| hand_frames bytes per frame | {last['hand_frames_bytes_per_frame']:.0f} B |")
     lines.append(f"| whole warehouse bytes per frame | {last['warehouse_bytes_per_frame']:.0f} B |")
     for layout, m in r["incremental"].items():
+        what = (
+            "nothing changed"
+            if layout == "unchanged"
+            else f"1% of episodes changed ({layout}, {m['episodes_changed']} episodes)"
+        )
         lines.append(
-            f"| re-ingest after 1% of episodes changed ({layout}, {m['episodes_changed']} episodes) | "
-            f"{m['wall_s']:.1f} s = {m['fraction_of_full']:.0%} of full (target <= 5%); "
+            f"| re-ingest, {what} | {m['wall_s']:.1f} s = {m['fraction_of_full']:.0%} of full (target <= 5%); "
             f"{m['shards_read']} shards re-read, {m['shards_skipped']} skipped |"
         )
     for name, d in r["duckdb"].items():

@@ -75,14 +75,14 @@ def test_the_bench_runs_end_to_end_and_reports_every_measure(tmp_path):
     two, one = r["ingest"]["2"], r["ingest"]["1"]
     assert math.isclose(two["scaling_efficiency"], two["frames_per_s"] / one["frames_per_s"] / 2)
 
+    assert set(r["incremental"]) == {"unchanged", "scattered", "clustered"}
     for layout, m in r["incremental"].items():
-        assert m["episodes_changed"] == 1  # 1% of 60, at least one
+        changed = 0 if layout == "unchanged" else 1  # 1% of 60, at least one
+        assert m["episodes_changed"] == changed
         assert m["shards"] == 128 and m["shards_read"] + m["shards_skipped"] == 128, layout
-        assert m["shards_read"] == 1 and m["episodes_in_shards_read"] >= 1
-        assert (
-            math.isclose(m["fraction_of_full"], m["wall_s"] / two["wall_s"]) and m["target_fraction"] == 0.05
-        )
-    assert set(r["incremental"]) == {"scattered", "clustered"}
+        assert m["shards_read"] == changed and (m["episodes_in_shards_read"] >= 1) == bool(changed)
+        assert math.isclose(m["fraction_of_full"], m["wall_s"] / two["wall_s"])
+        assert m["target_fraction"] == 0.05
 
     d = r["duckdb"]
     assert d["one_recording_joints"]["answer"] == FRAMES
@@ -94,7 +94,7 @@ def test_the_bench_runs_end_to_end_and_reports_every_measure(tmp_path):
     e = r["extrapolation"]
     assert e["workers_of_rate"] == 2
     assert math.isclose(e["cores_for_one_hour_rebuild"], 119.6e6 / (two["frames_per_s_per_core"] * 3600))
-    assert e["detection_core_hours_captaincook4d"] == pytest.approx(57.6)
+    assert e["detection_core_hours_captaincook4d"] == pytest.approx(5.6e6 * 0.037 / 3600)
     assert "| cores for a one-hour rebuild" in proc.stdout
 
     # Kept, marked complete, and every file as first written (the changed episodes restored).
