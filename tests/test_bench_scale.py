@@ -47,6 +47,7 @@ def test_the_corpus_reads_back_as_egodex_with_hand_sized_bones(tmp_path):
         assert data.extras["release_task"] == data.recording.task
 
 
+@pytest.mark.slow  # five `openego ingest` runs of 128 shards: ~3-5 min on a loaded 2-core machine
 def test_the_bench_runs_end_to_end_and_reports_every_measure(tmp_path):
     out = tmp_path / "scale.json"
     corpora = tmp_path / "corpora"
