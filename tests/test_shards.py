@@ -247,3 +247,44 @@ def test_a_sources_backfill_is_cut_into_range_runs():
     # Only contiguous keys share a run (a run is a key range).
     assert shard_runs("egodex", [1, 2, 3, 50]) == [["egodex-001", "egodex-002", "egodex-003"], ["egodex-050"]]
     assert shard_runs("hocap", []) == []
+
+
+def test_the_ingest_assets_frame_checks_read_one_shard_at_a_time_and_agree_with_the_whole(
+    egodex_root, tmp_path, monkeypatch
+):
+    """The hand-frame checks and metadata of a run are combined shard by shard (a backfill run holds
+    up to 32 shards): the same answers as over all its frames at once, one shard read at a time."""
+    import numpy as np
+
+    from openego_assets import quality
+    from orchestration.assets import ingestion
+    from orchestration.partitions import partition_key
+
+    data_dir = tmp_path / "wh"
+    ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
+    keys = sorted({partition_key("egodex", int(f.parent.name.split("=")[1]))
+                   for f in warehouse.table_files(data_dir, "hand_frames", "egodex")})  # fmt: skip
+    assert len(keys) == 6
+    sizes: list[int] = []
+    real_read = warehouse.read_table
+
+    def one_shard(d, table, sources=None, *, shard=None):
+        assert table != "hand_frames" or shard is not None  # never the whole run's frames at once
+        t = real_read(d, table, sources, shard=shard)
+        sizes.append(t.num_rows)
+        return t
+
+    monkeypatch.setattr(warehouse, "read_table", one_shard)
+    meta, checks = ingestion._frames_checks(data_dir, keys)
+    monkeypatch.setattr(warehouse, "read_table", real_read)
+    whole = warehouse.read_table(data_dir, "hand_frames", ["egodex"])
+    assert len(sizes) == 6 and max(sizes) < whole.num_rows and meta["frames"] == whole.num_rows
+    f = warehouse.hand_frames_from_arrow(whole)
+    assert np.isclose(meta["left_visible_fraction"], f.left_visible.mean())
+    assert np.isclose(meta["frames_with_a_hand"], (f.left_visible.any(1) | f.right_visible.any(1)).mean())
+    assert checks["finite"].metadata == quality.check_visible_joints_finite(whole).metadata
+    assert checks["in_front"].metadata == pytest.approx(quality.check_visible_in_front(whole).metadata)
+    want = quality.check_bone_lengths_stable(whole, "egodex")
+    assert (checks["bones"].passed, checks["bones"].metadata["worst_cv"]) == (
+        want.passed, pytest.approx(want.metadata["worst_cv"])
+    )  # fmt: skip

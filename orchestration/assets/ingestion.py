@@ -35,6 +35,7 @@ from openego_assets.annotation import report as primitive_report
 from orchestration.assets.previews import preview_metadata
 from orchestration.partitions import parse_partition_key, partition_key, shard_backfill, shard_partitions
 from orchestration.resources import OpenEgoResource
+from schemas.joints import NUM_JOINTS
 from schemas.tables import TABLES
 
 GROUP = "ingestion"
@@ -189,13 +190,81 @@ def _previews(data_dir, results: list[ingest.StageResult], recs: pa.Table, frame
     return out
 
 
-def _read_shards(data_dir, table: str, keys: list[str]):
+_MASK_COLUMNS = ["recording_id", "left_visible", "right_visible"]
+
+
+def _read_shards(data_dir, table: str, keys: list[str], columns: list[str] | None = None):
     """The rows of the shards `keys` only (the checks look at what this run published)."""
     parts = []
     for key in keys:
         source, shard = parse_partition_key(key)
-        parts.append(warehouse.read_table(data_dir, table, [source], shard=shard))
-    return pa.concat_tables(parts) if parts else TABLES[table].empty_table()
+        t = warehouse.read_table(data_dir, table, [source], shard=shard)
+        parts.append(t.select(columns) if columns else t)
+    schema = TABLES[table]
+    empty = pa.schema([schema.field(c) for c in columns]).empty_table() if columns else schema.empty_table()
+    return pa.concat_tables(parts) if parts else empty
+
+
+def _frames_checks(data_dir, keys: list[str]) -> tuple[dict, dict[str, quality.CheckOutcome]]:
+    """The hand-frame checks and metadata over the shards `keys`, one shard in memory at a time
+    (a backfill run holds up to 32 shards: millions of frames), combined as over all of them."""
+    bad = behind = rows = recordings = hand_frames = 0
+    vis = {"left": 0, "right": 0}
+    zmin, zmax = np.inf, -np.inf
+    wrist_sum, wrist_n = np.zeros(3), 0
+    bones: list[quality.CheckOutcome] = []
+    for key in keys:
+        source, shard = parse_partition_key(key)
+        t = warehouse.read_table(data_dir, "hand_frames", [source], shard=shard)
+        if not t.num_rows:
+            continue
+        bad += quality.check_visible_joints_finite(t).metadata["bad_joints"]
+        front = quality.check_visible_in_front(t).metadata
+        behind += front["behind_camera"]
+        zmin = min(zmin, front["min_z_m"] if front["min_z_m"] is not None else np.inf)
+        zmax = max(zmax, front["max_z_m"] if front["max_z_m"] is not None else -np.inf)
+        bones.append(quality.check_bone_lengths_stable(t, source))  # each with its source's limit
+        f = warehouse.hand_frames_from_arrow(t)
+        rows += t.num_rows
+        recordings += len(pc.unique(t.column("recording_id")))
+        vis["left"] += int(f.left_visible.sum())
+        vis["right"] += int(f.right_visible.sum())
+        hand_frames += int((f.left_visible.any(1) | f.right_visible.any(1)).sum())
+        wrist = f.right_joints[:, 0][f.right_visible[:, 0]]
+        wrist_sum += wrist.astype(np.float64).sum(0)
+        wrist_n += len(wrist)
+    joints = max(rows * NUM_JOINTS, 1)
+    meta = {
+        "frames": rows,
+        "recordings": recordings,
+        "left_visible_fraction": vis["left"] / joints if rows else 0.0,
+        "right_visible_fraction": vis["right"] / joints if rows else 0.0,
+        "frames_with_a_hand": hand_frames / rows if rows else 0.0,
+        "right_wrist_mean_m": MetadataValue.json(
+            [round(float(x), 4) for x in wrist_sum / wrist_n] if wrist_n else []
+        ),
+        "paths": MetadataValue.json(
+            [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
+        ),
+    }
+    failing = [o for o in bones if not o.passed]
+    worst = max(failing or bones, key=lambda o: o.metadata["worst_cv"], default=None)
+    checks = {
+        "finite": quality.CheckOutcome(bad == 0, f"{bad} visible joints are not finite", {"bad_joints": bad}),
+        "in_front": quality.CheckOutcome(
+            behind == 0,
+            f"{behind} visible joints have z <= 0",
+            {
+                "behind_camera": behind,
+                "min_z_m": float(zmin) if np.isfinite(zmin) else None,
+                "max_z_m": float(zmax) if np.isfinite(zmax) else None,
+            },
+        ),
+        "bones": quality.CheckOutcome(not failing, worst.description, worst.metadata)
+        if worst is not None
+        else quality.CheckOutcome(True, "no frames", {"worst_cv": 0.0}),
+    }
+    return meta, checks
 
 
 @multi_asset(
@@ -244,7 +313,10 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     cfg = openego.platform_config()
     run = _ingest_shards(context, openego)
     recs = _read_shards(cfg.data_dir, "recordings", run.read)
-    frames = _read_shards(cfg.data_dir, "hand_frames", run.read)
+    # The masks only for the previews' visibility chart; the checks and metadata below read the
+    # joints shard by shard, so a run's memory is one shard's frames, not the run's.
+    masks = _read_shards(cfg.data_dir, "hand_frames", run.read, columns=_MASK_COLUMNS)
+    frames_meta, frame_checks = _frames_checks(cfg.data_dir, run.read)
     prims = _read_shards(cfg.data_dir, "primitives", run.read)
     res = ingest.StageResult(",".join(r.source for r in run.results))
     for r in run.results:
@@ -260,7 +332,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     }
     total = res.recordings + len(res.quarantined)
     limit = openego.quarantine_limit()
-    previews = _previews(cfg.data_dir, run.results, recs, frames, context.log)
+    previews = _previews(cfg.data_dir, run.results, recs, masks, context.log)
     yield MaterializeResult(
         asset_key=RAW_RECORDINGS,
         data_version=run.data_version,
@@ -282,21 +354,15 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
         data_version=run.data_version,
         metadata={
             **shard_meta,
-            **_frames_metadata(cfg.data_dir, run.read, frames),
+            **frames_meta,
             **previews["hand_frames"],
         },
         check_results=[
-            _check(
-                "visible_joints_finite", quality.check_visible_joints_finite(frames), asset_key=HAND_FRAMES
-            ),
-            _check(
-                "visible_joints_in_front_of_camera",
-                quality.check_visible_in_front(frames),
-                asset_key=HAND_FRAMES,
-            ),
+            _check("visible_joints_finite", frame_checks["finite"], asset_key=HAND_FRAMES),
+            _check("visible_joints_in_front_of_camera", frame_checks["in_front"], asset_key=HAND_FRAMES),
             _check(
                 "bone_lengths_stable",
-                quality.check_bone_lengths_stable(frames, run.results[0].source if run.results else ""),
+                frame_checks["bones"],
                 AssetCheckSeverity.ERROR
                 if any(quality.bone_check_is_error(r.source) for r in run.results)
                 else AssetCheckSeverity.WARN,
@@ -377,28 +443,6 @@ def _primitive_scores_result(data_dir, sources: list[str], version: DataVersion)
             )
         ],
     )
-
-
-def _frames_metadata(data_dir, keys: list[str], t) -> dict:
-    rows = t.num_rows
-    f = warehouse.hand_frames_from_arrow(t)
-    coverage = {
-        "left_visible_fraction": float(f.left_visible.mean()) if rows else 0.0,
-        "right_visible_fraction": float(f.right_visible.mean()) if rows else 0.0,
-        "frames_with_a_hand": float((f.left_visible.any(1) | f.right_visible.any(1)).mean()) if rows else 0.0,
-    }
-    wrist = f.right_joints[:, 0][f.right_visible[:, 0]] if rows else np.zeros((0, 3))
-    return {
-        "frames": rows,
-        "recordings": len(pc.unique(t.column("recording_id"))) if rows else 0,
-        **coverage,
-        "right_wrist_mean_m": MetadataValue.json(
-            [round(float(x), 4) for x in wrist.mean(0)] if len(wrist) else []
-        ),
-        "paths": MetadataValue.json(
-            [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
-        ),
-    }
 
 
 def _primitives_metadata(t) -> dict:
