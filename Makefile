@@ -24,7 +24,8 @@ $(HAND_MODEL): $(STAMP)
 # A separate venv with LeRobot's own dataset class (lerobot-dataset 0.4.4), which the export tests
 # load our LeRobot exports with. It cannot share our CPU torch: its torchvision (PyPI's, a CUDA
 # build) needs PyPI's torch of the same release, so this pip ignores the machine's CPU-only wheel
-# folder (--isolated). ~5.6 GB, 3-5 min to build once (docs/exports.md).
+# folder (--isolated). torchcodec (with Debian's ffmpeg libraries, .ci/system-packages) is the video
+# decoder LeRobot uses for our exported MP4s. ~5.6 GB, 3-5 min to build once (docs/exports.md).
 LEROBOT_VENV := .cache/lerobot-venv
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 PIP_CERT := $(if $(wildcard /etc/ssl/certs/ca-certificates.crt),--cert /etc/ssl/certs/ca-certificates.crt)
@@ -32,7 +33,7 @@ $(LEROBOT_STAMP):
 	rm -rf $(LEROBOT_VENV)
 	$(PYTHON) -m venv $(LEROBOT_VENV)
 	$(LEROBOT_VENV)/bin/python -m pip install --isolated $(PIP_CERT) --timeout 180 -q \
-		lerobot-dataset==0.4.4 torch==2.13.0 torchvision==0.28.0
+		lerobot-dataset==0.4.4 torch==2.13.0 torchvision==0.28.0 torchcodec==1.0.0
 	touch $@
 
 lerobot-env: $(LEROBOT_STAMP)

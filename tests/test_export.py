@@ -260,8 +260,13 @@ _LOAD = textwrap.dedent(
     for root, probe in json.loads(sys.argv[1]):
         meta = LeRobotDatasetMetadata("openego/test", root=root)
         out = {"video_keys": meta.video_keys, "total_episodes": meta.total_episodes}
-        if meta.video_keys:  # LeRobot's video decoder cannot run here (docs/exports.md)
+        if meta.video_keys:  # decoded by LeRobot itself (torchcodec over ffmpeg)
             out["video_path"] = str(meta.get_video_file_path(0, meta.video_keys[0]))
+            ds = LeRobotDataset("openego/test", root=root)
+            key = meta.video_keys[0]
+            out["frames_decoded"] = {
+                str(i): [list(ds[i][key].shape), float(ds[i][key].float().mean())] for i in (0, 3, 7)
+            }
         else:
             ds = LeRobotDataset("openego/test", root=root)
             item = ds[probe]
@@ -397,6 +402,10 @@ def test_lerobot_recording_episodes_with_video(wh, lerobot):
             p.label for p in sorted(truth.primitives, key=lambda p: p.t_start) if p.t_start <= t[i] <= p.t_end
         ]
         assert names[data["task_index"][i].as_py()] == (under[-1] if under else "make coffee")
+    # LeRobot's own dataset class decodes the video: frame i is the recording's frame i (grey level).
+    for i, (shape, mean) in got["frames_decoded"].items():
+        assert shape == [3, H, W]
+        assert abs(mean * 255 - _level(int(i))) < 10, (i, mean * 255, _level(int(i)))
     # LeRobot's metadata class finds the video key and its file.
     assert got["video_keys"] == ["observation.images.camera"] and got["total_episodes"] == 1
     assert (out / got["video_path"]).exists()
