@@ -538,13 +538,12 @@ def parquet_file(f: str | Path, **kwargs) -> pq.ParquetFile:
 
 def file_signature(data_dir: str | Path, f: str | Path) -> str:
     """What changes when a part file does, independent of where the data dir is: its path below
-    the warehouse, and its size (and mtime where local; a remote part's name is unique to its
-    publish)."""
+    the warehouse, plus size and mtime where local. A remote part's name carries its publish id
+    and is never rewritten (remote_warehouse.publish), so its path alone says it: no request per
+    file on the serving's change checks."""
     if isinstance(f, str) and f.startswith("s3://"):
-        info = storage.s3_filesystem().get_file_info(f[len("s3://") :])
         loc = storage.warehouse_location(data_dir)
-        rel = f[len(loc.uri) :].lstrip("/") if loc is not None and f.startswith(loc.uri) else f
-        return f"{rel}|{info.size}"
+        return f[len(loc.uri) :].lstrip("/") if loc is not None and f.startswith(loc.uri) else f
     st = Path(f).stat()
     rel = Path(f).resolve().relative_to(warehouse_dir(data_dir).resolve()).as_posix()
     return f"{rel}|{st.st_size}|{st.st_mtime_ns}"
