@@ -20,6 +20,7 @@ locks); Dagster runs one step per partition, which is what keeps them apart.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import uuid
 from collections.abc import Iterable
@@ -53,8 +54,7 @@ def put_json(loc: S3Location, rel: str, obj: dict, fs: pafs.FileSystem | None = 
 
 def upload(loc: S3Location, local: Path, rel: str, fs: pafs.FileSystem) -> None:
     with local.open("rb") as src, fs.open_output_stream(loc.key(rel)) as out:
-        while chunk := src.read(8 << 20):
-            out.write(chunk)
+        shutil.copyfileobj(src, out, 8 << 20)
 
 
 # Pointer bodies by (object path, size, mtime): a listing is one LIST request, and only pointers

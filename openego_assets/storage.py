@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlparse
@@ -203,6 +204,5 @@ def local_copy(uri: str, cache_dir: str | Path) -> Path:
     if not dest.exists():
         dest.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(dest) as tmp, fs.open_input_stream(key) as src, open(tmp, "wb") as out:
-            while chunk := src.read(8 << 20):
-                out.write(chunk)
+            shutil.copyfileobj(src, out, 8 << 20)
     return dest

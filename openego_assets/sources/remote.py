@@ -99,8 +99,7 @@ class RemoteRoot:
         part = dest.with_name(dest.name + ".part")
         try:
             with self.fs.open_input_stream(self.location.key(f.rel)) as src, part.open("wb") as out:
-                while chunk := src.read(CHUNK):
-                    out.write(chunk)
+                shutil.copyfileobj(src, out, CHUNK)
         except OSError as e:
             part.unlink(missing_ok=True)
             raise ReaderError(self.url(f.rel), f"cannot read the object ({e})") from e
