@@ -336,3 +336,55 @@ def test_train_dist_passes_the_preset_and_ablation_to_every_rank(wh: Path, monke
     )
     bad = CliRunner().invoke(app, ["train-dist", "--data-dir", str(wh), "--ablation", "no-words"])
     assert bad.exit_code != 0 and "unknown ablation" in bad.output and len(seen) == 1
+
+
+def _stats_view(loader: StreamLoader) -> tuple:
+    st = loader.stats
+    return (
+        st.kept_ids,
+        st.prompts,
+        st.prompt_windows.tolist(),
+        st.resampled_frames,
+        st.train_windows,
+        st.fill.tolist(),
+        st.state_std,
+        st.delta_scale.tolist(),
+    )
+
+
+def test_stream_statistics_are_cached_per_shard_and_only_a_changed_shard_is_read_again(
+    wh: Path, tmp_path: Path
+) -> None:
+    """The statistics pass (the training data's fill, scales and prompt counts) keeps per-recording
+    sums per shard: a second loader reads no shard, a changed shard is the only one read again, and
+    the result always equals a pass with no cache at all."""
+    d = tmp_path / "wh"  # the sample warehouse is sharded like an ingest's (source=<id>/shard=<kkk>/)
+    shutil.copytree(wh, d, ignore=shutil.ignore_patterns("cache", "models"))
+    groups = len({f.parent for _, f in hand_frame_files(d)})
+    assert groups >= 4
+    cfg = TrainConfig(data_dir=str(d), **TINY)
+    first = StreamLoader(cfg)
+    assert (first.stats_shards_computed, first.stats_shards_cached) == (groups, 0)
+    second = StreamLoader(cfg)
+    assert (second.stats_shards_computed, second.stats_shards_cached) == (0, groups)
+    assert _stats_view(second) == _stats_view(first)
+
+    # Change one shard: drop the last 40 frames of its recording (a new file, as a publish writes).
+    _, f = hand_frame_files(d)[-1]
+    table = pq.read_table(f)
+    f.unlink()
+    pq.write_table(table.slice(0, table.num_rows - 40), f.with_name("part-new.parquet"))
+    third = StreamLoader(cfg)
+    assert (third.stats_shards_computed, third.stats_shards_cached) == (1, groups - 1)
+    assert third.stats.resampled_frames < first.stats.resampled_frames
+    shutil.rmtree(d / "cache" / "train_stats")
+    fresh = StreamLoader(cfg)
+    assert fresh.stats_shards_computed == groups
+    assert _stats_view(third) == _stats_view(fresh)
+
+    # A damaged cache file is computed again, never trusted.
+    cache = next((d / "cache" / "train_stats").rglob("*.npz"))
+    cache.write_bytes(b"not an npz")
+    again = StreamLoader(cfg)
+    assert (again.stats_shards_computed, again.stats_shards_cached) == (1, groups - 1)
+    assert _stats_view(again) == _stats_view(fresh)

@@ -9,7 +9,11 @@ holds at most `buffer_recordings` resampled recordings (plus one Parquet record 
    a window whose q_t joint was not yet seen in its recording is left out of that joint's RMS,
    where the memory loader compares with the input fill), the prompt vocabulary (looking ahead
    `prompt_lookahead_s`, as the memory loader) and training windows per prompt (shuffled-text
-   ablation), which recordings have >= 2 frames (for the split hash and snapshot).
+   ablation), which recordings have >= 2 frames (for the split hash and snapshot). It goes shard
+   by shard and keeps each shard's per-recording sums in `<data-dir>/cache/train_stats/`, keyed
+   by the signatures of the shard's files (hand_frames, recordings, primitives, tasks) and the
+   settings it depends on: after an incremental ingest only the shards that changed are read
+   again; the split decides only which cached recordings are summed.
 2. Batches: the rank's training recordings are read unit by unit (runs of row groups that no
    recording crosses, found from the row-group statistics of recording_id, in a seeded order per
    epoch), a recording at a time; each is resampled with the same `data.resample_recording` the
@@ -34,6 +38,8 @@ is an error naming the file. Ranks own disjoint blocks of the sorted training re
 from __future__ import annotations
 
 import bisect
+import hashlib
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +50,7 @@ import pyarrow.compute as pc
 import torch
 
 from openego_assets import warehouse
+from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError
 from openego_assets.tasks import read_task_texts
 from training.config import TrainConfig
@@ -169,6 +176,66 @@ def iter_recording_rows(
             yield current, _sorted_rows(pieces)
 
 
+STATS_CACHE_FORMAT = 1
+
+
+def _units_by_shard(units: list[ReadUnit]) -> list[tuple[tuple[str, str], list[ReadUnit]]]:
+    """Units grouped by (source, shard folder name: `017`, or `all` for a source without shard
+    folders), sorted by that key; within a group in file order."""
+    groups: dict[tuple[str, str], list[ReadUnit]] = {}
+    for u in units:
+        parts = str(u.path).split("/")
+        src = next((p.split("=", 1)[1] for p in parts if p.startswith("source=")), "")
+        shard = next((p.split("=", 1)[1] for p in parts if p.startswith("shard=")), "all")
+        groups.setdefault((src, shard), []).append(u)
+    return sorted(groups.items())
+
+
+def _stack_stats(rows: list[tuple[str, dict]], horizon: int) -> dict:
+    n = len(rows)
+    return {
+        "rids": [rid for rid, _ in rows],
+        "frames": np.asarray([r["frames"] for _, r in rows], np.int64),
+        "labels": [r["labels"] for _, r in rows],
+        "window_labels": [r["window_labels"] for _, r in rows],
+        "d2_sum": np.stack([r["d2_sum"] for _, r in rows]) if n else np.zeros((0, horizon, 42)),
+        "d2_cnt": np.stack([r["d2_cnt"] for _, r in rows]) if n else np.zeros((0, horizon, 42)),
+        "tot": np.stack([r["tot"] for _, r in rows]) if n else np.zeros((0, 42, 3)),
+        "cnt": np.stack([r["cnt"] for _, r in rows]) if n else np.zeros((0, 42)),
+        "s1": np.asarray([r["s1"] for _, r in rows], np.float64),
+        "s2": np.asarray([r["s2"] for _, r in rows], np.float64),
+        "n_vis": np.asarray([r["n_vis"] for _, r in rows], np.int64),
+    }
+
+
+_STATS_ARRAYS = ("frames", "d2_sum", "d2_cnt", "tot", "cnt", "s1", "s2", "n_vis")
+
+
+def _save_stats(path: Path, key: str, per: dict) -> None:
+    meta = {"key": key, "rids": per["rids"], "labels": per["labels"], "window_labels": per["window_labels"]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, meta=np.asarray(json.dumps(meta)), **{k: per[k] for k in _STATS_ARRAYS})
+
+
+def _load_stats(path: Path, key: str) -> dict | None:
+    """The cached per-recording sums of a shard, or None when absent, stale or unreadable (then
+    they are computed again and the file replaced)."""
+    try:
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.get("key") != key:
+                return None
+            return {
+                "rids": meta["rids"],
+                "labels": meta["labels"],
+                "window_labels": meta["window_labels"],
+                **{k: z[k] for k in _STATS_ARRAYS},
+            }
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def _motion_sums(joints: np.ndarray, vis: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """(T, 42) sum of |q_{s+k} - q_s|^2 / 3 over one recording's windows s (visible targets, q_s
     forward-filled within the recording; a joint not yet seen is left out) and their number."""
@@ -274,29 +341,29 @@ class StreamLoader:
         cfg = self.cfg
         d2_sum = np.zeros((cfg.horizon, 2 * 21))
         d2_cnt = np.zeros((cfg.horizon, 2 * 21))
-        for rid, rows in iter_recording_rows(self.units, set(self.recordings)):
-            times, joints, vis = resample_by_time(*hand_arrays(rows), cfg.fps, cfg.max_gap_s)
-            if len(times) < 2:
-                continue
-            kept.append(rid)
-            frames += len(times)
-            labels, _ = prompts_for(
-                times, self.primitives.get(rid, []), self.recordings[rid].get("task"), cfg.prompt_lookahead_s
-            )
-            prompts.update(labels)
-            if rid in train_side:
-                windows += len(times) - 1
-                for label in labels[:-1]:  # a window starts at every frame but the last
-                    prompt_windows[label] = prompt_windows.get(label, 0) + 1
-                s, c = _motion_sums(np.nan_to_num(joints, nan=0.0), vis, cfg.horizon)
-                d2_sum += s
-                d2_cnt += c
-                j = np.where(vis[..., None], np.nan_to_num(joints, nan=0.0), 0.0).astype(np.float64)
-                tot += j.sum(0)
-                cnt += vis.sum(0)
-                s1 += float(j.sum())
-                s2 += float((j * j).sum())
-                n_vis += int(vis.sum()) * 3
+        seen: set[str] = set()
+        self.stats_shards_computed = self.stats_shards_cached = 0
+        # Shard by shard: each shard's per-recording sums come from its cache when none of its
+        # files changed (training after an incremental ingest re-reads only the changed shards);
+        # the split only decides which recordings are added, so a new split reuses every cache.
+        for group, units in _units_by_shard(self.units):
+            per = self._shard_stats(group, units, seen)
+            for i, rid in enumerate(per["rids"]):
+                kept.append(rid)
+                frames += int(per["frames"][i])
+                labels = per["labels"][i]
+                prompts.update(labels)
+                if rid in train_side:
+                    windows += int(per["frames"][i]) - 1
+                    for label, n in per["window_labels"][i].items():
+                        prompt_windows[label] = prompt_windows.get(label, 0) + n
+                    d2_sum += per["d2_sum"][i]
+                    d2_cnt += per["d2_cnt"][i]
+                    tot += per["tot"][i]
+                    cnt += per["cnt"][i]
+                    s1 += float(per["s1"][i])
+                    s2 += float(per["s2"][i])
+                    n_vis += int(per["n_vis"][i])
         if not kept:
             raise ValueError(f"{self.data_dir}: the warehouse has no recording with hand frames to train on")
         kept.sort()
@@ -315,6 +382,62 @@ class StreamLoader:
         scale = delta_scale_from_sums(torch.from_numpy(d2_sum).float(), torch.from_numpy(d2_cnt).float())
         per_prompt = np.asarray([prompt_windows.get(p, 0) for p in vocab], np.int64)
         return StreamStats(kept, split, fill, std, scale, vocab, per_prompt, frames, windows, counts)
+
+    def _shard_stats(self, group: tuple[str, str], units: list[ReadUnit], seen: set[str]) -> dict:
+        """Per recording of one shard (sorted by id): resampled frames, prompt labels, training
+        windows per label and the fill/scale sums; from `<data-dir>/cache/train_stats/` when the
+        key (the shard's files of every table the sums read, and the settings) is unchanged."""
+        cfg = self.cfg
+        src, shard = group
+        files = sorted({str(u.path) for u in units})
+        sigs = [warehouse.file_signature(self.data_dir, f) for f in files]
+        shard_no = int(shard) if shard.isdigit() else None
+        for table in ("recordings", "primitives", "tasks"):
+            # The shard's own files; where a table is not sharded like hand_frames, the source's.
+            found = warehouse.table_files(self.data_dir, table, src, shard_no) if shard_no is not None else []
+            found = found or warehouse.table_files(self.data_dir, table, src)
+            sigs += [f"{table}|{warehouse.file_signature(self.data_dir, f)}" for f in found]
+        settings = (STATS_CACHE_FORMAT, cfg.fps, cfg.max_gap_s, cfg.horizon, cfg.prompt_lookahead_s)
+        key = hashlib.sha256(json.dumps([settings, sigs]).encode()).hexdigest()[:32]
+        path = Path(self.data_dir) / "cache" / "train_stats" / f"source={src}" / f"shard={shard}.npz"
+        cached = _load_stats(path, key)
+        wanted = {r for r in self.recordings if r.startswith(f"{src}/")}
+        if cached is not None:
+            if seen.intersection(cached["rids"]):
+                raise ReaderError(str(path.parent), "a recording's rows are in two shards")
+            seen.update(cached["rids"])
+            self.stats_shards_cached += 1
+            return cached
+        rows: dict[str, dict] = {}
+        for rid, table in iter_recording_rows(units, wanted, seen):
+            times, joints, vis = resample_by_time(*hand_arrays(table), cfg.fps, cfg.max_gap_s)
+            if len(times) < 2:
+                continue
+            labels, _ = prompts_for(
+                times, self.primitives.get(rid, []), self.recordings[rid].get("task"), cfg.prompt_lookahead_s
+            )
+            window_labels: dict[str, int] = {}
+            for label in labels[:-1]:  # a window starts at every frame but the last
+                window_labels[label] = window_labels.get(label, 0) + 1
+            j0 = np.nan_to_num(joints, nan=0.0)
+            d2s, d2c = _motion_sums(j0, vis, cfg.horizon)
+            j = np.where(vis[..., None], j0, 0.0).astype(np.float64)
+            rows[rid] = {
+                "frames": len(times),
+                "labels": sorted(set(labels)),
+                "window_labels": window_labels,
+                "d2_sum": d2s,
+                "d2_cnt": d2c,
+                "tot": j.sum(0),
+                "cnt": vis.sum(0).astype(np.float64),
+                "s1": float(j.sum()),
+                "s2": float((j * j).sum()),
+                "n_vis": int(vis.sum()) * 3,
+            }
+        per = _stack_stats([(rid, rows[rid]) for rid in sorted(rows)], cfg.horizon)
+        _save_stats(path, key, per)
+        self.stats_shards_computed += 1
+        return per
 
     # --- recordings -> shuffle buffer -> batches -----------------------------------------------
 
