@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import overload
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -65,6 +66,9 @@ SHARD_TABLES = (
 SOURCE_TABLES = (*SHARD_TABLES, "license_manifest")
 # Bump when what a shard's rows depend on changes beyond its files and options (forces re-reads).
 MANIFEST_FORMAT = 2  # 2: tasks and primitive_scores rows
+# Bump when what one recording's rows depend on changes beyond its files, its reader and the
+# roots' options (a recording whose digest is unchanged has its published rows copied, not read).
+RECORDING_DIGEST_FORMAT = 1
 HASHED_FILE_BYTES = 64 * 1024  # files this small (annotation JSON, calibration) are hashed too
 MANO_FILES = ("MANO_RIGHT.pkl", "MANO_LEFT.pkl")
 
@@ -104,6 +108,9 @@ class StageResult:
     # Per shard ingested: "read" (published anew) or "skipped" (manifest unchanged, nothing read).
     shards: dict[int, str] = field(default_factory=dict)
     digests: dict[int, str] = field(default_factory=dict)  # per shard: its manifest's digest
+    # Of `recordings`: those of a re-read shard whose files did not change, their published rows
+    # copied instead of read (`ingest_shard`); the rest went through the readers.
+    reused: int = 0
 
     @property
     def skipped(self) -> list[int]:
@@ -219,13 +226,34 @@ def iter_source(
     yield from iter_refs(source, discover(source, roots), on_quarantine)
 
 
+@overload
 def iter_refs(
     source: str, refs: list[Found], on_quarantine: Callable[[QuarantineEntry], None]
-) -> Iterator[tuple[str, RecordingData]]:
+) -> Iterator[tuple[str, RecordingData]]: ...
+
+
+@overload
+def iter_refs(
+    source: str,
+    refs: list[Found],
+    on_quarantine: Callable[[QuarantineEntry], None],
+    *,
+    reuse: set[str],
+) -> Iterator[tuple[str, RecordingData | str]]: ...
+
+
+def iter_refs(
+    source: str,
+    refs: list[Found],
+    on_quarantine: Callable[[QuarantineEntry], None],
+    *,
+    reuse: set[str] | None = None,
+) -> Iterator[tuple[str, RecordingData | str]]:
     """Read `refs` (sorted by id), yielding (reader name, recording) for every good one.
 
     A recording whose read fails with `ReaderError` goes to `on_quarantine` with the file and the
-    reason. Anything else is not the recording's fault and raises `IngestError`.
+    reason. Anything else is not the recording's fault and raises `IngestError`. A recording id in
+    `reuse` is not read: (reader name, its id) is yielded in its place.
     """
     seen: set[str] = set()
     for ref, reader, name in refs:
@@ -235,6 +263,10 @@ def iter_refs(
             continue
         if ref.recording_id in seen:
             on_quarantine(_quarantine(source, ref, ref.path, f"duplicate recording id {ref.recording_id}"))
+            continue
+        if reuse and ref.recording_id in reuse:
+            seen.add(ref.recording_id)
+            yield name, ref.recording_id
             continue
         try:
             with remote.fetched_for([ref.path, *ref.files.values()]):  # an S3 root's large files
@@ -274,31 +306,42 @@ def _file_entry(path: Path, st: os.stat_result) -> dict:
     return entry
 
 
-def _list_files(path: Path, recursive: bool, out: dict[str, dict]) -> None:
+def _list_files(path: Path, recursive: bool, out: dict[str, dict], keys: list[str]) -> None:
+    """Add the entries under `path` to `out` (each file once) and their keys to `keys`."""
     try:
         st = path.stat()
     except OSError:
-        out.setdefault(_printable(str(path)), {"path": _printable(str(path)), "missing": True})
+        key = _printable(str(path))
+        out.setdefault(key, {"path": key, "missing": True})
+        keys.append(key)
         return
     if not path.is_dir():
-        out.setdefault(_printable(str(path)), _file_entry(path, st))
+        key = _printable(str(path))
+        if key not in out:
+            out[key] = _file_entry(path, st)
+        keys.append(key)
         return
     if recursive:
         for dirpath, dirnames, filenames in os.walk(path):
             dirnames.sort()
             for fn in sorted(filenames):
                 f = Path(dirpath) / fn
-                try:
-                    out.setdefault(_printable(str(f)), _file_entry(f, f.stat()))
-                except OSError:
-                    continue
+                key = _printable(str(f))
+                if key not in out:
+                    try:
+                        out[key] = _file_entry(f, f.stat())
+                    except OSError:
+                        continue
+                keys.append(key)
         return
     # A folder above the recording (its root, a split folder): its own files only, not its tree.
     with os.scandir(path) as it:
         for e in sorted(it, key=lambda e: e.name):
             if e.is_file():
-                f = Path(e.path)
-                out.setdefault(_printable(str(f)), _file_entry(f, e.stat()))
+                key = _printable(e.path)
+                if key not in out:
+                    out[key] = _file_entry(Path(e.path), e.stat())
+                keys.append(key)
 
 
 def shard_manifest(source: str, shard: int, refs: list[Found], roots: list[SourceRoot]) -> dict:
@@ -307,25 +350,43 @@ def shard_manifest(source: str, shard: int, refs: list[Found], roots: list[Sourc
     settings are not in it: a new seed recomputes the splits, it does not re-read the shard.)
 
     A recording's own folder is listed recursively; a folder a reader names above the recording
-    (its root, a split folder) only by its own files (a shared annotation file, not the tree)."""
+    (its root, a split folder) only by its own files (a shared annotation file, not the tree).
+
+    `recording_digests` (not part of `digest`) has one digest per recording id: its own file
+    entries (a shared file is in the digest of every recording that names it), its reader, the
+    roots with their options and the formats. An unchanged one lets a re-read of the shard copy
+    that recording's published rows instead of reading it (`ingest_shard`)."""
     files: dict[str, dict] = {}
-    for ref, _, _ in refs:
+    per_recording: dict[str, str] = {}
+    roots_json = [r.model_dump(mode="json") for r in roots]
+    common = json.dumps(
+        {"format": MANIFEST_FORMAT, "recording_format": RECORDING_DIGEST_FORMAT, "source": source,
+         "roots": roots_json},
+        sort_keys=True,
+    )  # fmt: skip
+    for ref, _, name in refs:
+        keys: list[str] = []
         own = Path(ref.path)
-        _list_files(own, True, files)
+        _list_files(own, True, files, keys)
         for p in ref.files.values():
             p = Path(p)
-            _list_files(p, p not in own.parents, files)
+            _list_files(p, p not in own.parents, files, keys)
+        rid = _printable(ref.recording_id)
+        entries = [files[k] for k in sorted(set(keys))]
+        body_r = json.dumps([rid, name, entries], sort_keys=True)
+        if rid not in per_recording:  # a duplicate id is quarantined, never reused
+            per_recording[rid] = hashlib.blake2b(f"{common}|{body_r}".encode(), digest_size=16).hexdigest()
     body = {
         "format": MANIFEST_FORMAT,
         "source": source,
         "shard": shard,
         "shard_count": shards.shard_count(source),
-        "roots": [r.model_dump(mode="json") for r in roots],
+        "roots": roots_json,
         "recordings": [_printable(ref.recording_id) for ref, _, _ in refs],
         "files": [files[k] for k in sorted(files)],
     }
     digest = hashlib.blake2b(json.dumps(body, sort_keys=True).encode(), digest_size=16).hexdigest()
-    return {"digest": digest, **body}
+    return {"digest": digest, **body, "recording_digests": per_recording}
 
 
 def _not_utf8(ref: RecordingRef) -> str | None:
@@ -487,6 +548,7 @@ def ingest_shard(
         if not force and old is not None and old.get("digest") == manifest["digest"]:
             result.shards[shard] = "skipped"
             return int(old.get("quarantined", 0))
+        reuse = set() if force or old is None else _reusable(manifest, old)
         shard_result = StageResult(source)
         writers = {
             t: warehouse.PartitionWriter(
@@ -503,7 +565,8 @@ def ingest_shard(
         )
         try:
             if refs:  # a shard without recordings only removes what it held: no empty files
-                _read_into(writers, source, refs, shard_result, progress, config)
+                published_rows = _PublishedRows(data_dir, source, shard, reuse) if reuse else None
+                _read_into(writers, source, refs, shard_result, progress, config, published_rows)
             n_bad = len(shard_result.quarantined)
             bad_before, total = quarantine_base or (0, shard_result.recordings + n_bad)
             if (
@@ -519,7 +582,8 @@ def ingest_shard(
                     "fix the files or the reader options (is this the right --source for the folder?), "
                     "or raise max_quarantine_fraction; nothing of this shard was published",
                 )
-            manifest["recordings_read"] = shard_result.recordings
+            manifest["recordings_read"] = shard_result.recordings - shard_result.reused
+            manifest["recordings_reused"] = shard_result.reused
             manifest["quarantined"] = n_bad
             manifest_tmp.mkdir(parents=True)
             (manifest_tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
@@ -539,6 +603,7 @@ def ingest_shard(
             raise
     result.shards[shard] = "read"
     result.recordings += shard_result.recordings
+    result.reused += shard_result.reused
     result.frames += shard_result.frames
     result.primitives += shard_result.primitives
     result.quarantined += shard_result.quarantined
@@ -549,6 +614,90 @@ def ingest_shard(
     return len(shard_result.quarantined)
 
 
+def _reusable(manifest: dict, old: dict) -> set[str]:
+    """The recordings whose digest equals the one at the shard's last publish (files, reader,
+    roots and formats unchanged). Only those the last publish stored are copied (`_PublishedRows`):
+    a recording quarantined then is simply read again."""
+    before = old.get("recording_digests") or {}  # a manifest written before recording digests: none
+    return {rid for rid, d in manifest["recording_digests"].items() if before.get(rid) == d}
+
+
+class _PublishedRows:
+    """One shard's currently published rows of the tables a recording's read produces, read back
+    once (through the warehouse's read path: local or s3://), to copy those of unchanged recordings."""
+
+    TABLES = ("recordings", "hand_frames", "primitives", "primitive_scores")
+
+    def __init__(self, data_dir: str | Path, source: str, shard: int, wanted: set[str]):
+        self.tables: dict[str, pa.Table] = {}
+        self.ranges: dict[str, dict[str, tuple[int, int]]] = {}
+        for t in self.TABLES:
+            try:
+                table = warehouse.read_table(data_dir, t, [source], shard=shard)
+            except (OSError, pa.ArrowException) as e:
+                raise IngestError(
+                    source,
+                    f"the published {t} rows of shard {shard} cannot be read back ({type(e).__name__}: {e})",
+                    f"re-read the shard whole with `openego ingest --source {source} --shard {shard} --force`",
+                    warehouse.shard_dir(data_dir, t, source, shard),
+                ) from e
+            self.tables[t] = table
+            self.ranges[t] = _row_ranges(table.column("recording_id").to_pylist())
+        stored = self.ranges["recordings"]
+        # Copy only recordings the last publish stored whole: a row in every table it must have.
+        self.ids = {r for r in wanted if r in stored and r in self.ranges["hand_frames"]}
+
+    def rows(self, table: str, recording_id: str) -> pa.Table:
+        start, stop = self.ranges[table].get(recording_id, (0, 0))
+        return self.tables[table].slice(start, stop - start)
+
+
+def _row_ranges(ids: list[str | None]) -> dict[str, tuple[int, int]]:
+    """recording id -> (first row, one past its last row), for rows grouped by recording (as a
+    shard's tables are written). A recording whose rows are not contiguous is left out: it is read."""
+    out: dict[str, tuple[int, int]] = {}
+    broken: set[str] = set()
+    start = 0
+    for i in range(1, len(ids) + 1):
+        if i == len(ids) or ids[i] != ids[start]:
+            rid = ids[start]
+            if rid is not None:
+                if rid in out:
+                    broken.add(rid)
+                out[rid] = (start, i)
+            start = i
+    for rid in broken:
+        del out[rid]
+    return out
+
+
+class _TableRows:
+    """A table's rows in recording order, from new row dicts and copied Arrow slices alike."""
+
+    def __init__(self, table: str):
+        self.name = table
+        self.parts: list[pa.Table] = []
+        self.pending: list[dict] = []
+
+    def add_rows(self, rows: list[dict]) -> None:
+        self.pending += rows
+
+    def add_table(self, t: pa.Table) -> None:
+        self._flush()
+        self.parts.append(t)
+
+    def _flush(self) -> None:
+        if self.pending:
+            self.parts.append(_records_table(self.pending, self.name))
+            self.pending = []
+
+    def table(self) -> pa.Table:
+        self._flush()
+        schema = TABLES[self.name]
+        parts = [p.select(schema.names).cast(schema) for p in self.parts]
+        return pa.concat_tables(parts) if parts else schema.empty_table()
+
+
 def _read_into(
     writers: dict[str, warehouse.PartitionWriter],
     source: str,
@@ -556,43 +705,58 @@ def _read_into(
     result: StageResult,
     progress: Callable[[str], None] | None,
     config: PlatformConfig,
+    published: _PublishedRows | None = None,
 ) -> None:
-    """The read pass of one shard: every table's rows into its writer's temp folder (frames in batches)."""
+    """The read pass of one shard: every table's rows into its writer's temp folder (frames in
+    batches). A recording in `published.ids` is not read: its published rows are copied, in the
+    place a read would have put them, so the shard's tables equal those of a full read."""
     frames_w = writers["hand_frames"]
-    rec_rows: list[dict] = []
-    prim_rows: list[dict] = []
-    score_rows: list[dict] = []
+    recs_rows, prim_rows, score_rows = (
+        _TableRows("recordings"), _TableRows("primitives"), _TableRows("primitive_scores"),
+    )  # fmt: skip
     batch: list[pa.Table] = []
     batch_rows = 0
-    for name, data in iter_refs(source, refs, result.quarantined.append):
-        try:
-            rec, prims, t, scores = _recording_tables(data)
-        except (UnicodeEncodeError, pa.ArrowInvalid) as e:
-            result.quarantined.append(
-                _quarantine(source, None, data.recording_id, f"cannot be stored: {type(e).__name__}: {e}")
-            )
-            continue
-        rec_rows.append(rec)
-        prim_rows += prims
-        score_rows += scores
+    reuse = published.ids if published is not None else set()
+    for name, data in iter_refs(source, refs, result.quarantined.append, reuse=reuse):
+        if isinstance(data, str):  # an unchanged recording: its rows as published
+            assert published is not None
+            t = published.rows("hand_frames", data)
+            recs_rows.add_table(published.rows("recordings", data))
+            prims_t = published.rows("primitives", data)
+            prim_rows.add_table(prims_t)
+            score_rows.add_table(published.rows("primitive_scores", data))
+            result.reused += 1
+            n_prims = prims_t.num_rows
+        else:
+            try:
+                rec, prims, t, scores = _recording_tables(data)
+            except (UnicodeEncodeError, pa.ArrowInvalid) as e:
+                result.quarantined.append(
+                    _quarantine(source, None, data.recording_id, f"cannot be stored: {type(e).__name__}: {e}")
+                )
+                continue
+            recs_rows.add_rows([rec])
+            prim_rows.add_rows(prims)
+            score_rows.add_rows(scores)
+            result.readers[name] = result.readers.get(name, 0) + 1
+            n_prims = len(prims)
+            if progress:
+                progress(data.recording_id)
         batch.append(t)
         batch_rows += t.num_rows
         result.recordings += 1
         result.frames += t.num_rows
-        result.primitives += len(prims)
-        result.readers[name] = result.readers.get(name, 0) + 1
-        if progress:
-            progress(data.recording_id)
+        result.primitives += n_prims
         if batch_rows >= FLUSH_ROWS:
             frames_w.write(pa.concat_tables(batch))
             batch, batch_rows = [], 0
     if batch:
         frames_w.write(pa.concat_tables(batch))
-    recs = _records_table(rec_rows, "recordings")
+    recs = recs_rows.table()
     writers["recordings"].write(recs)
-    prims_t = _records_table(prim_rows, "primitives")
+    prims_t = prim_rows.table()
     writers["primitives"].write(prims_t.sort_by([("recording_id", "ascending"), ("t_start", "ascending")]))
-    writers["primitive_scores"].write(_records_table(score_rows, "primitive_scores"))
+    writers["primitive_scores"].write(score_rows.table())
     writers["quarantine"].write(_records_table([q.model_dump() for q in result.quarantined], "quarantine"))
     writers["splits"].write(compute_splits(recs, config))
     writers["tasks"].write(tasks_table(recs))
