@@ -762,12 +762,13 @@ def _read_into(
     writers["tasks"].write(tasks_table(recs))
 
 
-def write_license_manifest(data_dir: str | Path, source: str) -> int:
-    """The source's license row; rewritten only when it differs (every shard's step may call this)."""
+def write_license_manifest(data_dir: str | Path, source: str, *, only_changed: bool = False) -> int:
+    """The source's license row; rewritten only when it differs (every shard's step may call this).
+    Returns its row count, or with `only_changed` the rows written (0: it was up to date)."""
     table = _records_table([LICENSES[source].model_dump()], "license_manifest")
     with warehouse.license_lock(data_dir, source):
         if warehouse.read_table(data_dir, "license_manifest", [source]).equals(table):
-            return table.num_rows
+            return 0 if only_changed else table.num_rows
         return warehouse.write_partition(data_dir, "license_manifest", source, table)
 
 

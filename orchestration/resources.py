@@ -91,6 +91,9 @@ class OpenEgoResource(ConfigurableResource):
     max_quarantine_fraction: float | None = None
     # Re-read every shard of the run even where its manifest says nothing changed.
     force: bool = False
+    # Keys of shards `openego ingest` found unchanged and ran in no run (runner.plan_shards): the
+    # ingest asset lists them in its metadata beside the run's own skipped shards.
+    unchanged_shards: list[str] = []
 
     def settings(self) -> Settings:
         return Settings.load(config=self.config_path, data_dir=self.data_dir)

@@ -8,6 +8,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from dagster import DagsterExecutionInterruptedError, DagsterInstance, materialize
@@ -18,6 +19,7 @@ from orchestration.partitions import (
     MAX_SHARDS_PER_RUN,
     POOLS_OF_SOURCES,
     parse_partition_key,
+    partition_key,
     partition_keys,
 )
 from orchestration.resources import CONFIG_FILE, OpenEgoResource
@@ -48,6 +50,10 @@ def local_instance(data_dir: str | Path) -> DagsterInstance:
             tmp.write_text(DAGSTER_YAML)
             os.replace(tmp, home / "dagster.yaml")
         os.environ["DAGSTER_HOME"] = str(home)
+        # One "planned" event per asset and range run instead of one per asset and partition
+        # (a 32-shard run: 7 events, not 224; Dagster's own switch). Its cost: a failed run's
+        # partitions are not marked failed in the UI (the run is; `openego ingest` reports it).
+        os.environ.setdefault("DAGSTER_EMIT_PARTITION_SUBSET_IN_PLANNED_EVENTS", "1")
         instance = DagsterInstance.get()
         instance.get_runs(limit=1)  # opens (and on first use creates) the run and event storage
         instance.event_log_storage.get_latest_materialization_events([])
@@ -132,17 +138,65 @@ def shards_with_data(data_dir: str | Path, source: str, resource: OpenEgoResourc
     A shard that never had a recording has nothing to read or publish; not running it keeps a
     sparse source's backfill small (the demo's EgoDex fills 8 of 128 shards), since every
     partition of a run costs Dagster events whether or not it has data."""
+    plan = plan_shards(data_dir, source, resource, force=True)
+    return None if plan is None else plan.run
+
+
+# Unchanged shards between two changed ones that still go into the changed ones' run (and are
+# skipped there, at ~7 Dagster events each) rather than splitting it: a run of its own costs ~50.
+RUN_GAP_SHARDS = 4
+
+
+@dataclass
+class ShardPlan:
+    """The shards a command runs, and those it found unchanged (manifest digest as at their last
+    publish: the run would skip them) and leaves out of its runs."""
+
+    run: list[int]
+    unchanged: list[int] = field(default_factory=list)
+
+
+def plan_shards(
+    data_dir: str | Path, source: str, resource: OpenEgoResource, *, force: bool = False
+) -> ShardPlan | None:
+    """Which shards of `source` to run: those with data (now or at their last ingest), less those
+    whose manifest is unchanged (the same check `ingest.ingest_shard` makes, here before any run
+    is created: an unchanged shard costs no Dagster events). Unchanged shards between changed
+    ones within RUN_GAP_SHARDS stay in the run; when nothing changed the first shard is run alone
+    so that the command still leaves a materialization saying what it skipped. None: discovery
+    failed (the runs report it)."""
     from openego_assets import ingest, shards
 
     try:
-        found = ingest.by_shard(source, ingest.discover(source, resource.reader_roots(source)))
+        roots = resource.reader_roots(source)
+        found = ingest.by_shard(source, ingest.discover(source, roots))
+        manifests = warehouse.warehouse_dir(data_dir) / "_manifests" / f"source={source}"
+        had = {int(d.name.split("=")[1]) for d in manifests.glob("shard=*")} if manifests.exists() else set()
+        wanted = sorted(
+            {k for k, refs in found.items() if refs} | {k for k in had if k < shards.shard_count(source)}
+        )
+        if force:
+            return ShardPlan(wanted)
+        changed = [
+            k
+            for k in wanted
+            if (warehouse.read_manifest(data_dir, source, k) or {}).get("digest")
+            != ingest.shard_manifest(source, k, found[k], roots)["digest"]
+        ]
     except Exception:  # noqa: BLE001 - the run will raise it, with its step and message
         return None
-    manifests = warehouse.warehouse_dir(data_dir) / "_manifests" / f"source={source}"
-    had = {int(d.name.split("=")[1]) for d in manifests.glob("shard=*")} if manifests.exists() else set()
-    return sorted(
-        {k for k, refs in found.items() if refs} | {k for k in had if k < shards.shard_count(source)}
-    )
+    return plan_of(wanted, changed)
+
+
+def plan_of(wanted: list[int], changed: list[int]) -> ShardPlan:
+    """The plan for these shards with data of which `changed` changed (see `plan_shards`)."""
+    if not changed:
+        return ShardPlan(wanted[:1], wanted[1:])
+    run = set(changed)
+    for a, b in zip(changed, changed[1:], strict=False):
+        if b - a - 1 <= RUN_GAP_SHARDS:
+            run.update(k for k in wanted if a < k < b)
+    return ShardPlan(sorted(run), [k for k in wanted if k not in run])
 
 
 def _run_tags(source: str, keys: list[str]) -> dict[str, str]:
@@ -164,14 +218,17 @@ def _materialize_run(
     log_level: str,
     raise_on_error: bool,
     force: bool,
+    unchanged: list[str] | None = None,
     instance: DagsterInstance | None = None,
 ) -> bool:
-    """One Dagster run of the ingestion assets over `keys` (one shard, or a range of one source)."""
+    """One Dagster run of the ingestion assets over `keys` (one shard, or a range of one source);
+    `unchanged`: keys the command found unchanged and runs nowhere (recorded in the metadata)."""
     resource = OpenEgoResource(
         config_path=str(Path(data_dir) / CONFIG_FILE),
         data_dir=str(data_dir),
         max_quarantine_fraction=max_quarantine_fraction,
         force=force,
+        unchanged_shards=list(unchanged or []),
     )
     result = materialize(
         INGESTION_ASSETS,
@@ -185,18 +242,26 @@ def _materialize_run(
     return result.success
 
 
-def _wanted(
-    data_dir: Path, source: str, shards: Iterable[int] | None, max_quarantine_fraction: float | None
-) -> list[int] | None:
-    """The shards to run: those asked for, else those with data (`shards_with_data`)."""
+def _plan(
+    data_dir: Path,
+    source: str,
+    shards: Iterable[int] | None,
+    max_quarantine_fraction: float | None,
+    force: bool,
+) -> tuple[list[int] | None, list[str]]:
+    """(the shards to run, the keys found unchanged and not run): those asked for exactly, else
+    `plan_shards` (None: every shard)."""
     if shards is not None:
-        return list(shards)
+        return list(shards), []
     resource = OpenEgoResource(
         config_path=str(data_dir / CONFIG_FILE),
         data_dir=str(data_dir),
         max_quarantine_fraction=max_quarantine_fraction,
     )
-    return shards_with_data(data_dir, source, resource)
+    plan = plan_shards(data_dir, source, resource, force=force)
+    if plan is None:
+        return None, []
+    return plan.run, [partition_key(source, k) for k in plan.unchanged]
 
 
 def _run_in_worker(*args) -> tuple[bool, str | None]:
@@ -260,7 +325,8 @@ def materialize_sources(
         if on_source:
             on_source(source)
         ok = True
-        for keys in shard_runs(source, _wanted(data_dir, source, shards, max_quarantine_fraction)):
+        wanted, unchanged = _plan(data_dir, source, shards, max_quarantine_fraction, force)
+        for keys in shard_runs(source, wanted):
             try:
                 ok = _materialize_run(
                     str(data_dir),
@@ -270,6 +336,7 @@ def materialize_sources(
                     log_level,
                     raise_on_error,
                     force,
+                    unchanged,
                     instance,
                 )
             except (KeyboardInterrupt, DagsterExecutionInterruptedError) as e:
@@ -319,6 +386,7 @@ def _materialize_parallel(
             if on_source:
                 on_source(source)
             pool = pools[POOLS_OF_SOURCES.get(source, "pose")]
+            wanted, unchanged = _plan(data_dir, source, shard_list, max_quarantine_fraction, force)
             futures[source] = [
                 pool.submit(
                     _run_in_worker,
@@ -329,10 +397,9 @@ def _materialize_parallel(
                     log_level,
                     raise_on_error,
                     force,
+                    unchanged,
                 )
-                for keys in shard_runs(
-                    source, _wanted(data_dir, source, shard_list, max_quarantine_fraction), workers
-                )
+                for keys in shard_runs(source, wanted, workers)
             ]
         failed: tuple[str, str] | None = None
         for source in sources:

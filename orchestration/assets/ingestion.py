@@ -12,6 +12,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -166,7 +167,8 @@ def _ingest_shards(context: AssetExecutionContext, openego: OpenEgoResource) -> 
         for k in sorted(res.shards):
             (skipped if res.shards[k] == "skipped" else read).append(partition_key(source, k))
             digests.append(f"{partition_key(source, k)}={res.digests[k]}")
-    warehouse.refresh_catalog(cfg.data_dir)
+    if read or not warehouse.catalog_path(cfg.data_dir).exists():  # nothing published: views as they were
+        warehouse.refresh_catalog(cfg.data_dir)
     return _RunOutcome(results, read, skipped, roots_all, DataVersion(_digest(digests)))
 
 
@@ -321,6 +323,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     res = ingest.StageResult(",".join(r.source for r in run.results))
     for r in run.results:
         res.recordings += r.recordings
+        res.reused += r.reused
         res.quarantined += r.quarantined
         for name, n in r.readers.items():
             res.readers[name] = res.readers.get(name, 0) + n
@@ -329,16 +332,26 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
         "shards_read": MetadataValue.json(run.read),
         "skipped": MetadataValue.json(run.skipped),
         "all_skipped": bool(run.skipped) and not run.read,
+        # Found unchanged by `openego ingest` before any run, and run nowhere (runner.plan_shards).
+        "unchanged_not_run": MetadataValue.json(list(openego.unchanged_shards)),
     }
     total = res.recordings + len(res.quarantined)
     limit = openego.quarantine_limit()
-    previews = _previews(cfg.data_dir, run.results, recs, masks, context.log)
+    # Previews of what this run published; a run that read nothing draws none (charts cost ~1 s).
+    previews = (
+        _previews(cfg.data_dir, run.results, recs, masks, context.log)
+        if run.read
+        else {"hand_frames": {}, "quarantine": {}}
+    )
     yield MaterializeResult(
         asset_key=RAW_RECORDINGS,
         data_version=run.data_version,
         metadata={
             **shard_meta,
             "recordings": res.recordings,
+            # Of `recordings`: copied from the shard's published rows (files unchanged), and read.
+            "recordings_reused": res.reused,
+            "recordings_read": res.recordings - res.reused,
             "roots": MetadataValue.json([r.model_dump() for r in roots]),
             "readers": MetadataValue.json(res.readers),
             "preview": _md_table(
@@ -382,7 +395,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
             )
         ],
     )
-    yield _primitive_scores_result(cfg.data_dir, [r.source for r in run.results], run.data_version)
+    yield _primitive_scores_result(cfg.data_dir, run.read, run.data_version)
     yield MaterializeResult(
         asset_key=QUARANTINE,
         data_version=run.data_version,
@@ -407,11 +420,19 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     )
 
 
-def _primitive_scores_result(data_dir, sources: list[str], version: DataVersion) -> MaterializeResult:
-    """Distributions and worst examples as metadata; the per-source thresholds as a WARN check
-    (over each source of the run: a failing source fails the check and is named)."""
-    con = warehouse.connect(data_dir)
+def _primitive_scores_result(data_dir, keys: list[str], version: DataVersion) -> MaterializeResult:
+    """Distributions and worst examples as metadata; the per-source thresholds as a WARN check,
+    over the shards `keys` the run read (like the other checks: a skipped shard's rows did not
+    change since their last check; a failing source fails the check and is named)."""
+    sources = sorted({parse_partition_key(k)[0] for k in keys})
+    con = duckdb.connect()  # the summary's SQL over these shards' rows, not the whole catalog
     try:
+        for table in ("primitive_scores", "primitives"):
+            t = _read_shards(data_dir, table, keys)
+            if "source" not in t.column_names:
+                src = [rid.split("/", 1)[0] for rid in t.column("recording_id").to_pylist()]
+                t = t.append_column("source", pa.array(src, pa.string()))
+            con.register(table, t)
         summaries = {s: primitive_report.summarize(con, s).get(s) for s in sources}
     finally:
         con.close()
@@ -470,11 +491,12 @@ def _primitives_metadata(t) -> dict:
 def license_manifest(context: AssetExecutionContext, openego: OpenEgoResource) -> MaterializeResult:
     cfg = openego.platform_config()
     sources = sorted(_shards_by_source(context))
-    for source in sources:
-        ingest.write_license_manifest(cfg.data_dir, source)  # rewritten only if it changed
-    warehouse.refresh_catalog(cfg.data_dir)
+    written = [ingest.write_license_manifest(cfg.data_dir, s, only_changed=True) for s in sources]
+    if any(written) or not warehouse.catalog_path(cfg.data_dir).exists():
+        warehouse.refresh_catalog(cfg.data_dir)
     manifest = warehouse.read_table(cfg.data_dir, "license_manifest")
-    recs = warehouse.read_table(cfg.data_dir, "recordings", sources)
+    # The check over the run's shards (a whole source's recordings is 128 files per run).
+    recs = _read_shards(cfg.data_dir, "recordings", list(context.partition_keys), columns=["source"])
     rows = manifest.filter(pc.is_in(manifest.column("source"), pa.array(sources))).to_pylist()
     meta = {k: (v if not isinstance(v, bool) else bool(v)) for k, v in rows[0].items() if k != "source"}
     return MaterializeResult(
@@ -500,7 +522,8 @@ def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> Material
         for shard in shard_list:
             t = ingest.write_splits(cfg.data_dir, source, cfg, shard)
             (skipped if t is None else recomputed).append(partition_key(source, shard))
-    warehouse.refresh_catalog(cfg.data_dir)
+    if recomputed or not warehouse.catalog_path(cfg.data_dir).exists():  # else the views are current
+        warehouse.refresh_catalog(cfg.data_dir)
     keys = list(context.partition_keys)
     t = _read_shards(cfg.data_dir, "splits", keys)
     recs = _read_shards(cfg.data_dir, "recordings", keys)
