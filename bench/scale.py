@@ -15,12 +15,15 @@
    any single worker process (psutil over the process tree, sampled in a thread), bytes per frame
    (hand_frames Parquet bytes / frames; also the whole warehouse).
 3. Incremental: the same command run again on the last (most workers) warehouse, its time as a
-   fraction of the full ingest (target <= 5%) and the shards it re-read and skipped (the
-   `shards_read`/`skipped` metadata of the hand_frames materializations). First with nothing
-   changed (every shard skipped: the command's fixed cost), then after 1% of the episodes were
-   rewritten with other values (same sizes, new mtimes and values): scattered at random (1% of
-   38k episodes lands in most of the 128 shards, and a shard is re-read whole), then clustered in
-   as few shards as 1% fills. The corpus is restored afterwards.
+   fraction of the full ingest (target <= 5%), the shards it re-read and skipped (the
+   `shards_read`, `skipped` and `unchanged_not_run` metadata of the hand_frames
+   materializations: the command runs only the shards whose manifest changed) and, within the
+   re-read shards, the recordings read through the reader and those whose files did not change,
+   their published rows copied (`recordings_read`/`recordings_reused` of raw_recordings). First
+   with nothing changed (the command's fixed cost), then after 1% of the episodes were rewritten
+   with other values (same sizes, new mtimes and values): scattered at random (1% of 38k
+   episodes lands in most of the 128 shards), then clustered in as few shards as 1% fills. The
+   corpus is restored afterwards.
 4. DuckDB through the catalog (`warehouse.connect`): one recording's joints, one task's frame
    count, the mean visible fraction per hand over the whole table; median of 5 runs each.
 5. Extrapolation to EgoDex's 119.6M frames: cores for a one-hour rebuild at the per-core rate of
@@ -343,8 +346,10 @@ def run_ingest(corpus: Path, data_dir: Path, workers: int, log: Path, timeout_s:
     }
 
 
-def shard_outcome(data_dir: Path, after: float) -> tuple[list[str], list[str]]:
-    """(shards read, shards skipped) by the hand_frames materializations since `after` (epoch s)."""
+def shard_outcome(data_dir: Path, after: float) -> dict:
+    """What the runs since `after` (epoch s) did: the shards read and skipped (the `shards_read`,
+    `skipped` and `unchanged_not_run` metadata of the hand_frames materializations) and the
+    recordings read and reused (raw_recordings' `recordings_read`/`recordings_reused`, once per run)."""
     from orchestration.runner import dagster_home, local_instance
 
     os.environ["DAGSTER_HOME"] = str(dagster_home(data_dir))  # local_instance keeps a set one
@@ -354,27 +359,40 @@ def shard_outcome(data_dir: Path, after: float) -> tuple[list[str], list[str]]:
         os.environ.pop("DAGSTER_HOME")
 
 
-def _shard_outcome(instance, after: float) -> tuple[list[str], list[str]]:
+def _materializations(instance, asset: str, after: float):
     from dagster import AssetKey, AssetRecordsFilter
 
-    read: set[str] = set()
-    skipped: set[str] = set()
     cursor = None
     while True:
         res = instance.fetch_materializations(
-            AssetRecordsFilter(asset_key=AssetKey("hand_frames"), after_timestamp=after),
-            limit=1000,
-            cursor=cursor,
+            AssetRecordsFilter(asset_key=AssetKey(asset), after_timestamp=after), limit=1000, cursor=cursor
         )
-        for rec in res.records:
-            md = rec.asset_materialization.metadata if rec.asset_materialization else {}
-            for key, into in (("shards_read", read), ("skipped", skipped)):
-                if key in md:
-                    into.update(md[key].value)
+        yield from res.records
         if not res.has_more:
             break
         cursor = res.cursor
-    return sorted(read), sorted(skipped - read)
+
+
+def _shard_outcome(instance, after: float) -> dict:
+    read: set[str] = set()
+    skipped: set[str] = set()
+    for rec in _materializations(instance, "hand_frames", after):
+        md = rec.asset_materialization.metadata if rec.asset_materialization else {}
+        for key, into in (("shards_read", read), ("skipped", skipped), ("unchanged_not_run", skipped)):
+            if key in md:
+                into.update(md[key].value)
+    counts: dict[str, dict[str, int]] = {}  # per run: a range run repeats its metadata per partition
+    for rec in _materializations(instance, "raw_recordings", after):
+        md = rec.asset_materialization.metadata if rec.asset_materialization else {}
+        counts[rec.run_id] = {
+            k: int(md[k].value) if k in md else 0 for k in ("recordings_read", "recordings_reused")
+        }
+    return {
+        "read": sorted(read),
+        "skipped": sorted(skipped - read),
+        "recordings_read": sum(c["recordings_read"] for c in counts.values()),
+        "recordings_reused": sum(c["recordings_reused"] for c in counts.values()),
+    }
 
 
 def tree_bytes(path: Path, suffix: str = "") -> int:
@@ -499,7 +517,8 @@ def run(args: argparse.Namespace) -> dict:
                 write_episodes(corpus, changed, args.episode_frames, args.seed + 1 + k, args.skeleton, 1)
                 since = time.time()
                 m = run_ingest(corpus, data_dir, last, log, args.timeout_s)
-                read, skipped = shard_outcome(data_dir, since)
+                outcome = shard_outcome(data_dir, since)
+                read = outcome["read"]
                 result["incremental"][layout] = {
                     "episodes_changed": len(changed),
                     "wall_s": m["wall_s"],
@@ -507,8 +526,11 @@ def run(args: argparse.Namespace) -> dict:
                     "target_fraction": 0.05,
                     "shards": shard_count("egodex"),
                     "shards_read": len(read),
-                    "shards_skipped": len(skipped),
+                    "shards_skipped": len(outcome["skipped"]),
                     "episodes_in_shards_read": sum(shard_sizes.get(s, 0) for s in read),
+                    # Of those: read through the reader, and copied from the shard's published rows.
+                    "recordings_read": outcome["recordings_read"],
+                    "recordings_reused": outcome["recordings_reused"],
                 }
         finally:
             write_episodes(corpus, sorted(touched), args.episode_frames, args.seed, args.skeleton, 1)
@@ -561,7 +583,8 @@ def markdown(r: dict) -> str:
         )
         lines.append(
             f"| re-ingest, {what} | {m['wall_s']:.1f} s = {m['fraction_of_full']:.0%} of full (target <= 5%); "
-            f"{m['shards_read']} shards re-read, {m['shards_skipped']} skipped |"
+            f"{m['shards_read']} shards re-read, {m['shards_skipped']} skipped; "
+            f"{m['recordings_read']} recordings read, {m['recordings_reused']} reused |"
         )
     for name, d in r["duckdb"].items():
         lines.append(

@@ -143,8 +143,9 @@ def shards_with_data(data_dir: str | Path, source: str, resource: OpenEgoResourc
 
 
 # Unchanged shards between two changed ones that still go into the changed ones' run (and are
-# skipped there, at ~7 Dagster events each) rather than splitting it: a run of its own costs ~50.
-RUN_GAP_SHARDS = 4
+# skipped there: ~7 Dagster events, ~0.1 s each) rather than splitting it: a run of its own costs
+# ~60 events and ~1.5 s (profiled at 200k frames).
+RUN_GAP_SHARDS = 12
 
 
 @dataclass
@@ -307,7 +308,11 @@ def materialize_sources(
     out: dict[str, bool] = {}
     published: list[str] = []
     sources = list(sources)
-    if workers > 1:
+    shard_list = list(shards) if shards is not None else None
+    plans = {s: _plan(data_dir, s, shard_list, max_quarantine_fraction, force) for s in sources}
+    # A single run in all (a re-ingest with one changed shard, or none) runs here: no worker
+    # process to spawn and import Dagster into.
+    if workers > 1 and sum(len(shard_runs(s, plans[s][0], workers)) for s in sources) > 1:
         return _materialize_parallel(
             data_dir,
             sources,
@@ -320,12 +325,13 @@ def materialize_sources(
             workers=workers,
             detection_workers=detection_workers,
             force=force,
+            plans=plans,
         )
     for source in sources:
         if on_source:
             on_source(source)
         ok = True
-        wanted, unchanged = _plan(data_dir, source, shards, max_quarantine_fraction, force)
+        wanted, unchanged = plans[source]
         for keys in shard_runs(source, wanted):
             try:
                 ok = _materialize_run(
@@ -372,9 +378,9 @@ def _materialize_parallel(
     workers: int,
     detection_workers: int,
     force: bool,
+    plans: dict[str, tuple[list[int] | None, list[str]]],
 ) -> dict[str, bool]:
     """`materialize_sources` with the runs in worker processes: one pool per concurrency pool."""
-    shard_list = list(shards) if shards is not None else None
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked Dagster state
     sizes = {"pose": workers, "detection": max(1, min(workers, detection_workers))}
     pools = {name: ProcessPoolExecutor(max_workers=n, mp_context=ctx) for name, n in sizes.items()}
@@ -386,7 +392,7 @@ def _materialize_parallel(
             if on_source:
                 on_source(source)
             pool = pools[POOLS_OF_SOURCES.get(source, "pose")]
-            wanted, unchanged = _plan(data_dir, source, shard_list, max_quarantine_fraction, force)
+            wanted, unchanged = plans[source]
             futures[source] = [
                 pool.submit(
                     _run_in_worker,

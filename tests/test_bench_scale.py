@@ -83,6 +83,9 @@ def test_the_bench_runs_end_to_end_and_reports_every_measure(tmp_path):
         # The CLI runs only the shards that hold (or held) recordings: 60 episodes fill fewer than 128.
         assert m["shards"] == 128 and 1 <= m["shards_read"] + m["shards_skipped"] <= 60, layout
         assert m["shards_read"] == changed and (m["episodes_in_shards_read"] >= 1) == bool(changed)
+        # Only the changed episode goes through the reader; its shard's others are copied.
+        assert m["recordings_read"] == changed
+        assert m["recordings_reused"] == m["episodes_in_shards_read"] - changed
         assert math.isclose(m["fraction_of_full"], m["wall_s"] / two["wall_s"])
         assert m["target_fraction"] == 0.05
 

@@ -115,12 +115,15 @@ def test_a_reingest_runs_only_the_changed_shard_and_records_the_rest(egodex_samp
 
 
 def test_unchanged_shards_between_changed_ones_join_their_run_up_to_a_gap():
-    plan = runner.plan_of(list(range(20)), [2, 5, 15])
-    assert plan.run == [2, 3, 4, 5, 15] and plan.unchanged == [0, 1, *range(6, 15), *range(16, 20)]
+    gap = runner.RUN_GAP_SHARDS
+    far = 5 + gap + 2
+    plan = runner.plan_of(list(range(40)), [2, 5, far])
+    assert plan.run == [2, 3, 4, 5, far] and plan.unchanged == [0, 1, *range(6, far), *range(far + 1, 40)]
     assert runner.shard_runs("egodex", plan.run) == [
         ["egodex-002", "egodex-003", "egodex-004", "egodex-005"],
-        ["egodex-015"],
+        [f"egodex-{far:03d}"],
     ]
+    assert runner.plan_of(list(range(40)), [5, 5 + gap + 1]).run == list(range(5, 5 + gap + 2))
     nothing = runner.plan_of([3, 9, 40], [])
     assert (nothing.run, nothing.unchanged) == ([3], [9, 40])
     assert runner.plan_of([], []).run == []
