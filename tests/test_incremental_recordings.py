@@ -215,3 +215,32 @@ def test_published_rows_that_cannot_be_read_back_fail_loudly_and_keep_the_shard(
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root), force=True)
     assert res.reused == 0 and res.recordings == 6
     assert isinstance(warehouse.read_table(data_dir, "primitive_scores", ["egodex"]), pa.Table)
+
+
+@pytest.fixture(scope="module")
+def s3(tmp_path_factory):
+    from tests.s3_server import S3Server
+
+    with S3Server(tmp_path_factory.mktemp("moto")) as server:
+        server.create_bucket("openego-incr")
+        yield server
+
+
+def test_reuse_reads_the_published_rows_back_from_an_s3_warehouse(
+    egodex_root, tmp_path, reads, s3, monkeypatch
+):
+    from openego_assets import storage
+
+    for k, v in s3.env.items():
+        monkeypatch.setenv(k, v)
+    data_dir = tmp_path / "data"
+    storage.bind_warehouse(data_dir, "s3://openego-incr/wh")
+    ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
+    assert not list((data_dir / "warehouse").glob("hand_frames/**/*.parquet"))  # the rows are on S3
+    reads.clear()
+    changed = "egodex/test/basic_pick_place/0"
+    ann = egodex_root / "annotations" / "test" / "basic_pick_place" / "0.json"
+    ann.write_text(ann.read_text().replace('"label": "', '"label": "now '))
+    res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
+    assert reads == [changed] and (res.recordings, res.reused) == (6, 5)
+    _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)
