@@ -338,9 +338,10 @@ def _list_files(path: Path, recursive: bool, out: dict[str, dict], keys: list[st
     with os.scandir(path) as it:
         for e in sorted(it, key=lambda e: e.name):
             if e.is_file():
-                key = _printable(e.path)
+                f = Path(e.path)
+                key = _printable(str(f))  # the key a manifest written before per-recording digests has
                 if key not in out:
-                    out[key] = _file_entry(Path(e.path), e.stat())
+                    out[key] = _file_entry(f, e.stat())
                 keys.append(key)
 
 
