@@ -198,11 +198,14 @@ _MASK_COLUMNS = ["recording_id", "left_visible", "right_visible"]
 def _read_shards(data_dir, table: str, keys: list[str], columns: list[str] | None = None):
     """The rows of the shards `keys` only (the checks look at what this run published)."""
     parts = []
+    schema = TABLES[table]
     for key in keys:
         source, shard = parse_partition_key(key)
-        t = warehouse.read_table(data_dir, table, [source], shard=shard)
-        parts.append(t.select(columns) if columns else t)
-    schema = TABLES[table]
+        if columns is None:
+            parts.append(warehouse.read_table(data_dir, table, [source], shard=shard))
+            continue
+        for f in warehouse.table_files(data_dir, table, source, shard):  # only those columns decoded
+            parts.append(warehouse.read_parquet(f, schema=schema, columns=columns))
     empty = pa.schema([schema.field(c) for c in columns]).empty_table() if columns else schema.empty_table()
     return pa.concat_tables(parts) if parts else empty
 
