@@ -6,8 +6,9 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,16 +51,31 @@ def local_instance(data_dir: str | Path) -> DagsterInstance:
             tmp.write_text(DAGSTER_YAML)
             os.replace(tmp, home / "dagster.yaml")
         os.environ["DAGSTER_HOME"] = str(home)
-        # One "planned" event per asset and range run instead of one per asset and partition
-        # (a 32-shard run: 7 events, not 224; Dagster's own switch). Its cost: a failed run's
-        # partitions are not marked failed in the UI (the run is; `openego ingest` reports it).
-        os.environ.setdefault("DAGSTER_EMIT_PARTITION_SUBSET_IN_PLANNED_EVENTS", "1")
         instance = DagsterInstance.get()
         instance.get_runs(limit=1)  # opens (and on first use creates) the run and event storage
         instance.event_log_storage.get_latest_materialization_events([])
     finally:
         os.close(fd)
     return instance
+
+
+PLANNED_EVENTS_ENV = "DAGSTER_EMIT_PARTITION_SUBSET_IN_PLANNED_EVENTS"
+
+
+@contextmanager
+def planned_events_per_run() -> Iterator[None]:
+    """While a run is created: one "planned" event per asset and range run instead of one per
+    asset and partition (a 32-shard run: 7 events, not 224), Dagster's own switch, unless the
+    environment sets it. Its cost: a failed run's partitions are not marked failed in the UI (the
+    run is, and `openego ingest` reports it)."""
+    if PLANNED_EVENTS_ENV in os.environ:
+        yield
+        return
+    os.environ[PLANNED_EVENTS_ENV] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(PLANNED_EVENTS_ENV, None)
 
 
 class MaterializationFailed(RuntimeError):
@@ -231,15 +247,16 @@ def _materialize_run(
         force=force,
         unchanged_shards=list(unchanged or []),
     )
-    result = materialize(
-        INGESTION_ASSETS,
-        partition_key=keys[0] if len(keys) == 1 else None,
-        resources={"openego": resource},
-        instance=instance or local_instance(data_dir),
-        raise_on_error=raise_on_error,
-        tags=_run_tags(source, keys),
-        run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
-    )
+    with planned_events_per_run():
+        result = materialize(
+            INGESTION_ASSETS,
+            partition_key=keys[0] if len(keys) == 1 else None,
+            resources={"openego": resource},
+            instance=instance or local_instance(data_dir),
+            raise_on_error=raise_on_error,
+            tags=_run_tags(source, keys),
+            run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
+        )
     return result.success
 
 

@@ -53,6 +53,9 @@ def test_a_reingest_runs_only_the_changed_shard_and_records_the_rest(egodex_samp
     root = tmp_path / "root"
     shutil.copytree(egodex_sample, root)
     data_dir = _setup(tmp_path, root)
+    # local_instance() exports DAGSTER_HOME; set it through monkeypatch so it is undone afterwards.
+    monkeypatch.setenv("DAGSTER_HOME", str(runner.dagster_home(data_dir)))
+    monkeypatch.delenv(runner.PLANNED_EVENTS_ENV, raising=False)
     instance = runner.local_instance(data_dir)
     assert runner.materialize_sources(data_dir, ["egodex"], instance=instance) == {"egodex": True}
     ids = warehouse.read_table(data_dir, "recordings", ["egodex"])["recording_id"].to_pylist()
@@ -72,6 +75,7 @@ def test_a_reingest_runs_only_the_changed_shard_and_records_the_rest(egodex_samp
     assert meta["unchanged_not_run"] == keys[1:] and meta["all_skipped"] is True
     planned = instance.get_records_for_run(run_id, of_type=DagsterEventType.ASSET_MATERIALIZATION_PLANNED)
     assert len(planned.records) <= 7  # one per asset of the run, not one per asset and partition
+    assert runner.PLANNED_EVENTS_ENV not in os.environ  # set only while a run is created
 
     changed = ids[-1]
     h5 = root / f"{changed.split('/', 1)[1]}.hdf5"
