@@ -146,18 +146,6 @@ def shard_runs(source: str, shards: Iterable[int] | None = None, workers: int = 
     return runs
 
 
-def shards_with_data(data_dir: str | Path, source: str, resource: OpenEgoResource) -> list[int] | None:
-    """The shards of `source` that hold recordings now (by discovery: ids only, nothing read) or
-    held some at their last ingest (they have a manifest). None: discovery failed, so run every
-    shard and let the run report the error as it always did.
-
-    A shard that never had a recording has nothing to read or publish; not running it keeps a
-    sparse source's backfill small (the demo's EgoDex fills 8 of 128 shards), since every
-    partition of a run costs Dagster events whether or not it has data."""
-    plan = plan_shards(data_dir, source, resource, force=True)
-    return None if plan is None else plan.run
-
-
 # Unchanged shards between two changed ones that still go into the changed ones' run (and are
 # skipped there: ~7 Dagster events, ~0.1 s each) rather than splitting it: a run of its own costs
 # ~60 events and ~1.5 s (profiled at 200k frames).
@@ -176,12 +164,14 @@ class ShardPlan:
 def plan_shards(
     data_dir: str | Path, source: str, resource: OpenEgoResource, *, force: bool = False
 ) -> ShardPlan | None:
-    """Which shards of `source` to run: those with data (now or at their last ingest), less those
-    whose manifest is unchanged (the same check `ingest.ingest_shard` makes, here before any run
-    is created: an unchanged shard costs no Dagster events). Unchanged shards between changed
-    ones within RUN_GAP_SHARDS stay in the run; when nothing changed the first shard is run alone
-    so that the command still leaves a materialization saying what it skipped. None: discovery
-    failed (the runs report it)."""
+    """Which shards of `source` to run: those that hold recordings now (by discovery: ids only,
+    nothing read) or held some at their last ingest (they have a manifest), less (unless `force`)
+    those whose manifest is unchanged: the same check `ingest.ingest_shard` makes, here before any
+    run is created, since every partition of a run costs Dagster events whether or not it has
+    data (the demo's EgoDex fills 8 of 128 shards). Unchanged shards between changed ones within
+    RUN_GAP_SHARDS stay in the run; when nothing changed the first shard is run alone so that the
+    command still leaves a materialization saying what it skipped. None: discovery failed (every
+    shard is run and the runs report the error as they always did)."""
     from openego_assets import ingest, shards
 
     try:
