@@ -152,7 +152,9 @@ def test_orchestration_reads_the_environment_only_through_settings() -> None:
     bad = []
     for p in _py_files("orchestration", "api"):
         for n, line in enumerate(p.read_text().splitlines(), 1):
-            if re.search(r"os\.environ(\.get|\[)|os\.getenv", line) and "DAGSTER_HOME" not in line:
+            # Dagster's own variables (its home; its planned-events switch, runner.py) are not settings.
+            dagster_own = "DAGSTER_HOME" in line or "PLANNED_EVENTS_ENV" in line
+            if re.search(r"os\.environ(\.get|\[)|os\.getenv", line) and not dagster_own:
                 bad.append(f"{p.relative_to(REPO)}:{n}: {line.strip()}")
     assert not bad, bad
 
