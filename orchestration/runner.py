@@ -148,7 +148,7 @@ def shard_runs(source: str, shards: Iterable[int] | None = None, workers: int = 
 
 # Unchanged shards between two changed ones that still go into the changed ones' run (and are
 # skipped there: ~7 Dagster events, ~0.1 s each) rather than splitting it: a run of its own costs
-# ~60 events and ~1.5 s (profiled at 200k frames).
+# ~60 events and 2-3 s (profiled at 200k frames).
 RUN_GAP_SHARDS = 12
 
 
