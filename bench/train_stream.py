@@ -24,6 +24,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -145,11 +146,15 @@ def main() -> None:
         work = Path(a.work_dir) if a.work_dir else Path(tmp)
         small_dir, large_dir = work / f"wh-{a.memory_frames}", work / f"wh-{a.frames}"
         small_n, large_n = _warehouse(small_dir, a.memory_frames), _warehouse(large_dir, a.frames)
+        for d in (small_dir, large_dir):  # the stream's statistics cache: the first runs are cold
+            shutil.rmtree(d / "cache" / "train_stats", ignore_errors=True)
         base = _run_child("baseline", small_dir, a)
         runs = {
             "memory_small": _run_child("memory", small_dir, a),
             "stream_small": _run_child("stream", small_dir, a),
             "stream_large": _run_child("stream", large_dir, a),
+            # Again on the same warehouse: the statistics pass comes from its per-shard cache.
+            "stream_large_cached": _run_child("stream", large_dir, a),
         }
     b = base["peak_rss_mb"]
     per_frame = (runs["memory_small"]["peak_rss_mb"] - b) / small_n
@@ -175,6 +180,10 @@ def main() -> None:
         ("stream", f"{large_n:,}", f"{runs['stream_large']['peak_rss_mb']:,.0f}",
          f"{runs['stream_large']['setup_s']:.1f}", f"{runs['stream_large']['windows_per_s']:,.0f}",
          f"{runs['stream_large']['windows_per_cpu_s']:,.0f}"),
+        ("stream, statistics cached", f"{large_n:,}", f"{runs['stream_large_cached']['peak_rss_mb']:,.0f}",
+         f"{runs['stream_large_cached']['setup_s']:.1f}",
+         f"{runs['stream_large_cached']['windows_per_s']:,.0f}",
+         f"{runs['stream_large_cached']['windows_per_cpu_s']:,.0f}"),
     ]  # fmt: skip
     print(
         f"\nbatch {a.batch_size}, {a.batches} batches, image {a.image_size}, stream buffer {a.buffer} recordings\n"
