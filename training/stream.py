@@ -90,7 +90,7 @@ def hand_frame_files(data_dir: str | Path, sources: list[str] | None = None) -> 
     sorted by path."""
     out = []
     for f in warehouse.table_files(data_dir, "hand_frames"):
-        src = next((p.split("=", 1)[1] for p in str(f).split("/") if p.startswith("source=")), None)
+        src, _ = _partition_of(f)
         if src is None:
             raise ReaderError(str(f), "hand_frames file outside a source=<id> folder")
         if sources is None or src in sources:
@@ -179,35 +179,24 @@ def iter_recording_rows(
 STATS_CACHE_FORMAT = 1
 
 
+def _partition_of(path: str | Path) -> tuple[str | None, str | None]:
+    """(source, shard folder name such as `017`) of a part file from its `source=`/`shard=` folders."""
+    parts = str(path).split("/")
+    src = next((p.split("=", 1)[1] for p in parts if p.startswith("source=")), None)
+    return src, next((p.split("=", 1)[1] for p in parts if p.startswith("shard=")), None)
+
+
 def _units_by_shard(units: list[ReadUnit]) -> list[tuple[tuple[str, str], list[ReadUnit]]]:
-    """Units grouped by (source, shard folder name: `017`, or `all` for a source without shard
-    folders), sorted by that key; within a group in file order."""
+    """Units grouped by (source, shard folder name, or `all` for a source without shard folders),
+    sorted by that key; within a group in file order."""
     groups: dict[tuple[str, str], list[ReadUnit]] = {}
     for u in units:
-        parts = str(u.path).split("/")
-        src = next((p.split("=", 1)[1] for p in parts if p.startswith("source=")), "")
-        shard = next((p.split("=", 1)[1] for p in parts if p.startswith("shard=")), "all")
-        groups.setdefault((src, shard), []).append(u)
+        src, shard = _partition_of(u.path)
+        groups.setdefault((src or "", shard or "all"), []).append(u)
     return sorted(groups.items())
 
 
-def _stack_stats(rows: list[tuple[str, dict]], horizon: int) -> dict:
-    n = len(rows)
-    return {
-        "rids": [rid for rid, _ in rows],
-        "frames": np.asarray([r["frames"] for _, r in rows], np.int64),
-        "labels": [r["labels"] for _, r in rows],
-        "window_labels": [r["window_labels"] for _, r in rows],
-        "d2_sum": np.stack([r["d2_sum"] for _, r in rows]) if n else np.zeros((0, horizon, 42)),
-        "d2_cnt": np.stack([r["d2_cnt"] for _, r in rows]) if n else np.zeros((0, horizon, 42)),
-        "tot": np.stack([r["tot"] for _, r in rows]) if n else np.zeros((0, 42, 3)),
-        "cnt": np.stack([r["cnt"] for _, r in rows]) if n else np.zeros((0, 42)),
-        "s1": np.asarray([r["s1"] for _, r in rows], np.float64),
-        "s2": np.asarray([r["s2"] for _, r in rows], np.float64),
-        "n_vis": np.asarray([r["n_vis"] for _, r in rows], np.int64),
-    }
-
-
+# The per-recording arrays of a shard's statistics (beside "rids", "labels", "window_labels").
 _STATS_ARRAYS = ("frames", "d2_sum", "d2_cnt", "tot", "cnt", "s1", "s2", "n_vis")
 
 
@@ -401,14 +390,14 @@ class StreamLoader:
         key = hashlib.sha256(json.dumps([settings, sigs]).encode()).hexdigest()[:32]
         path = Path(self.data_dir) / "cache" / "train_stats" / f"source={src}" / f"shard={shard}.npz"
         cached = _load_stats(path, key)
-        wanted = {r for r in self.recordings if r.startswith(f"{src}/")}
         if cached is not None:
             if seen.intersection(cached["rids"]):
                 raise ReaderError(str(path.parent), "a recording's rows are in two shards")
             seen.update(cached["rids"])
             self.stats_shards_cached += 1
             return cached
-        rows: dict[str, dict] = {}
+        wanted = {r for r in self.recordings if r.startswith(f"{src}/")}
+        rows: list[tuple[str, list[str], dict[str, int], dict]] = []
         for rid, table in iter_recording_rows(units, wanted, seen):
             times, joints, vis = resample_by_time(*hand_arrays(table), cfg.fps, cfg.max_gap_s)
             if len(times) < 2:
@@ -422,19 +411,25 @@ class StreamLoader:
             j0 = np.nan_to_num(joints, nan=0.0)
             d2s, d2c = _motion_sums(j0, vis, cfg.horizon)
             j = np.where(vis[..., None], j0, 0.0).astype(np.float64)
-            rows[rid] = {
+            sums = {
                 "frames": len(times),
-                "labels": sorted(set(labels)),
-                "window_labels": window_labels,
                 "d2_sum": d2s,
                 "d2_cnt": d2c,
                 "tot": j.sum(0),
                 "cnt": vis.sum(0).astype(np.float64),
-                "s1": float(j.sum()),
-                "s2": float((j * j).sum()),
+                "s1": j.sum(),
+                "s2": (j * j).sum(),
                 "n_vis": int(vis.sum()) * 3,
             }
-        per = _stack_stats([(rid, rows[rid]) for rid in sorted(rows)], cfg.horizon)
+            rows.append((rid, sorted(set(labels)), window_labels, sums))
+        rows.sort(key=lambda r: r[0])
+        per: dict = {
+            "rids": [r[0] for r in rows],
+            "labels": [r[1] for r in rows],
+            "window_labels": [r[2] for r in rows],
+        }
+        for name in _STATS_ARRAYS:  # one array per sum, a row per recording
+            per[name] = np.asarray([r[3][name] for r in rows])
         _save_stats(path, key, per)
         self.stats_shards_computed += 1
         return per
