@@ -19,6 +19,32 @@ def release_sample(tmp_path_factory) -> tuple[Path, dict]:
 
 
 @pytest.fixture(scope="session")
+def egodex_sample(tmp_path_factory) -> Path:
+    """Six EgoDex-layout recordings (tests copy the folder before they change it)."""
+    from openego_assets.samples import write_samples
+
+    root = tmp_path_factory.mktemp("egodex") / "root"
+    write_samples("egodex", root, seed=0, num_recordings=6)
+    return root
+
+
+@pytest.fixture()
+def egodex_reads(monkeypatch) -> list[str]:
+    """The recording ids each EgoDex read was asked for, in order."""
+    from openego_assets.sources.egodex import EgoDexReader
+
+    got: list[str] = []
+    real = EgoDexReader.read
+
+    def read(self, ref):
+        got.append(ref.recording_id)
+        return real(self, ref)
+
+    monkeypatch.setattr(EgoDexReader, "read", read)
+    return got
+
+
+@pytest.fixture(scope="session")
 def hand_model():
     """The real HandLandmarker model, built from the mediapipe 0.10.21 wheel once."""
     from openego_assets.detection.model import ensure_model

@@ -9,20 +9,12 @@ import pyarrow.compute as pc
 import pytest
 
 from openego_assets import ingest, shards, warehouse
-from openego_assets.samples import write_samples
 from openego_assets.sources.egodex import EgoDexReader
 from schemas.records import SourceRoot
 
 # The tables a recording's read produces, and those derived from the shard's recordings.
 COMPARED = ("recordings", "hand_frames", "primitives", "primitive_scores", "splits", "tasks")
 SHARED = "shared_calibration.json"
-
-
-@pytest.fixture(scope="module")
-def egodex_sample(tmp_path_factory):
-    root = tmp_path_factory.mktemp("egodex") / "root"
-    write_samples("egodex", root, seed=0, num_recordings=6)
-    return root
 
 
 @pytest.fixture()
@@ -32,20 +24,6 @@ def egodex_root(egodex_sample, tmp_path, monkeypatch):
     root = tmp_path / "root"
     shutil.copytree(egodex_sample, root)
     return root
-
-
-@pytest.fixture()
-def reads(monkeypatch):
-    """The recording ids each EgoDex read was asked for, in order."""
-    got: list[str] = []
-    real = EgoDexReader.read
-
-    def read(self, ref):
-        got.append(ref.recording_id)
-        return real(self, ref)
-
-    monkeypatch.setattr(EgoDexReader, "read", read)
-    return got
 
 
 def _roots(root):
@@ -93,14 +71,14 @@ def _touch_hdf5(root, native_id):
 
 
 def test_a_changed_recording_is_the_only_one_read_and_the_shard_equals_a_full_read(
-    egodex_root, tmp_path, reads
+    egodex_root, tmp_path, egodex_reads
 ):
     data_dir = tmp_path / "wh"
     first = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert first.recordings == 6 and first.reused == 0 and len(reads) == 6
+    assert first.recordings == 6 and first.reused == 0 and len(egodex_reads) == 6
     manifest = warehouse.read_manifest(data_dir, "egodex", 0)
     assert sorted(manifest["recording_digests"]) == sorted(_ids(data_dir))
-    reads.clear()
+    egodex_reads.clear()
     changed = "egodex/test/basic_pick_place/4"
 
     def labels():
@@ -111,7 +89,7 @@ def test_a_changed_recording_is_the_only_one_read_and_the_shard_equals_a_full_re
     ann = egodex_root / "annotations" / "test" / "basic_pick_place" / "4.json"
     ann.write_text(ann.read_text().replace('"label": "', '"label": "now '))  # new words
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert reads == [changed]
+    assert egodex_reads == [changed]
     assert res.shards == {0: "read"} and (res.recordings, res.reused) == (6, 5)
     manifest = warehouse.read_manifest(data_dir, "egodex", 0)
     assert (manifest["recordings_read"], manifest["recordings_reused"]) == (1, 5)
@@ -119,7 +97,7 @@ def test_a_changed_recording_is_the_only_one_read_and_the_shard_equals_a_full_re
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)
 
 
-def test_a_new_recording_is_read_alone_and_a_removed_one_disappears(egodex_root, tmp_path, reads):
+def test_a_new_recording_is_read_alone_and_a_removed_one_disappears(egodex_root, tmp_path, egodex_reads):
     data_dir = tmp_path / "wh"
     gone = "egodex/part1/basic_pick_place/2"
     h5 = egodex_root / "part1" / "basic_pick_place" / "2.hdf5"
@@ -127,15 +105,15 @@ def test_a_new_recording_is_read_alone_and_a_removed_one_disappears(egodex_root,
     shutil.move(h5, kept)
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     assert gone not in _ids(data_dir) and len(_ids(data_dir)) == 5
-    reads.clear()
+    egodex_reads.clear()
     shutil.move(kept, h5)  # it comes (back) as a new recording
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert reads == [gone] and (res.recordings, res.reused) == (6, 5)
+    assert egodex_reads == [gone] and (res.recordings, res.reused) == (6, 5)
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path / "a")
-    reads.clear()
+    egodex_reads.clear()
     (egodex_root / "part1" / "add_remove_lid" / "0.hdf5").unlink()
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert reads == [] and (res.recordings, res.reused) == (5, 5)
+    assert egodex_reads == [] and (res.recordings, res.reused) == (5, 5)
     ids = _ids(data_dir)
     assert "egodex/part1/add_remove_lid/0" not in ids and len(ids) == 5
     for table in ("hand_frames", "primitives", "primitive_scores", "splits", "tasks"):
@@ -145,7 +123,7 @@ def test_a_new_recording_is_read_alone_and_a_removed_one_disappears(egodex_root,
 
 
 def test_a_changed_shared_file_rereads_every_recording_that_names_it(
-    egodex_root, tmp_path, reads, monkeypatch
+    egodex_root, tmp_path, egodex_reads, monkeypatch
 ):
     """A file several recordings name (a calibration beside the root) is in each one's digest."""
     users = {"egodex/part1/add_remove_lid/0", "egodex/test/basic_pick_place/4"}
@@ -161,15 +139,15 @@ def test_a_changed_shared_file_rereads_every_recording_that_names_it(
     monkeypatch.setattr(EgoDexReader, "discover", discover)
     data_dir = tmp_path / "wh"
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    reads.clear()
+    egodex_reads.clear()
     (egodex_root / SHARED).write_text('{"fx": 736.7}')  # same size, new content: the hash sees it
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert sorted(reads) == sorted(users) and (res.recordings, res.reused) == (6, 4)
+    assert sorted(egodex_reads) == sorted(users) and (res.recordings, res.reused) == (6, 4)
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)
 
 
 def test_a_quarantined_recording_is_read_again_and_changed_options_read_everything(
-    egodex_root, tmp_path, reads
+    egodex_root, tmp_path, egodex_reads
 ):
     data_dir = tmp_path / "wh"
     bad = egodex_root / "part1" / "add_remove_lid" / "0.hdf5"
@@ -178,26 +156,26 @@ def test_a_quarantined_recording_is_read_again_and_changed_options_read_everythi
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     assert len(_ids(data_dir)) == 5
     assert warehouse.read_table(data_dir, "quarantine", ["egodex"]).num_rows == 1
-    reads.clear()
+    egodex_reads.clear()
     _touch_hdf5(egodex_root, "part1/basic_pick_place/2")  # the shard changed; the bad file did not
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     # Not in the published recordings, so not reusable: read (and quarantined) again.
-    assert sorted(reads) == ["egodex/part1/add_remove_lid/0", "egodex/part1/basic_pick_place/2"]
+    assert sorted(egodex_reads) == ["egodex/part1/add_remove_lid/0", "egodex/part1/basic_pick_place/2"]
     assert (res.recordings, res.reused, len(res.quarantined)) == (5, 4, 1)
     assert warehouse.read_table(data_dir, "quarantine", ["egodex"]).num_rows == 1
-    reads.clear()
+    egodex_reads.clear()
     bad.write_bytes(good)  # repaired: read, and now in the tables
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert reads == ["egodex/part1/add_remove_lid/0"] and (res.recordings, res.reused) == (6, 5)
+    assert egodex_reads == ["egodex/part1/add_remove_lid/0"] and (res.recordings, res.reused) == (6, 5)
     assert warehouse.read_table(data_dir, "quarantine", ["egodex"]).num_rows == 0
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)
-    reads.clear()
+    egodex_reads.clear()
     roots = [SourceRoot(reader="egodex", root=str(egodex_root), options={"read_annotations": False})]
     res = ingest.ingest_source(data_dir, "egodex", roots)  # other reader options: nothing reusable
-    assert len(reads) == 6 and res.reused == 0
-    reads.clear()
-    res = ingest.ingest_source(data_dir, "egodex", roots, force=True)  # --force reads everything
-    assert len(reads) == 6 and res.reused == 0
+    assert len(egodex_reads) == 6 and res.reused == 0
+    egodex_reads.clear()
+    res = ingest.ingest_source(data_dir, "egodex", roots, force=True)  # --force egodex_reads everything
+    assert len(egodex_reads) == 6 and res.reused == 0
 
 
 def test_published_rows_that_cannot_be_read_back_fail_loudly_and_keep_the_shard(egodex_root, tmp_path):
@@ -227,7 +205,7 @@ def s3(tmp_path_factory):
 
 
 def test_reuse_reads_the_published_rows_back_from_an_s3_warehouse(
-    egodex_root, tmp_path, reads, s3, monkeypatch
+    egodex_root, tmp_path, egodex_reads, s3, monkeypatch
 ):
     from openego_assets import storage
 
@@ -237,10 +215,10 @@ def test_reuse_reads_the_published_rows_back_from_an_s3_warehouse(
     storage.bind_warehouse(data_dir, "s3://openego-incr/wh")
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     assert not list((data_dir / "warehouse").glob("hand_frames/**/*.parquet"))  # the rows are on S3
-    reads.clear()
+    egodex_reads.clear()
     changed = "egodex/test/basic_pick_place/0"
     ann = egodex_root / "annotations" / "test" / "basic_pick_place" / "0.json"
     ann.write_text(ann.read_text().replace('"label": "', '"label": "now '))
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert reads == [changed] and (res.recordings, res.reused) == (6, 5)
+    assert egodex_reads == [changed] and (res.recordings, res.reused) == (6, 5)
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)

@@ -15,7 +15,8 @@ from schemas.records import PlatformConfig, SourceRoot
 
 
 @pytest.fixture(scope="module")
-def egodex_sample(tmp_path_factory):
+def three_egodex_recordings(tmp_path_factory):
+    """Three recordings in three shards (conftest's `egodex_sample` has six)."""
     root = tmp_path_factory.mktemp("egodex") / "root"
     write_samples("egodex", root, seed=0, num_recordings=3)
     return root
@@ -47,11 +48,13 @@ def _new_runs(instance, before):
     return [r.run_id for r in instance.get_runs() if r.run_id not in before]
 
 
-def test_a_reingest_runs_only_the_changed_shard_and_records_the_rest(egodex_sample, tmp_path, monkeypatch):
+def test_a_reingest_runs_only_the_changed_shard_and_records_the_rest(
+    three_egodex_recordings, tmp_path, monkeypatch
+):
     import shutil
 
     root = tmp_path / "root"
-    shutil.copytree(egodex_sample, root)
+    shutil.copytree(three_egodex_recordings, root)
     data_dir = _setup(tmp_path, root)
     # local_instance() exports DAGSTER_HOME; set it through monkeypatch so it is undone afterwards.
     monkeypatch.setenv("DAGSTER_HOME", str(runner.dagster_home(data_dir)))

@@ -8,16 +8,8 @@ import pyarrow as pa
 import pytest
 
 from openego_assets import ingest, shards, warehouse
-from openego_assets.samples import write_samples
 from openego_assets.sources.egodex import EgoDexReader
 from schemas.records import PlatformConfig, SourceRoot
-
-
-@pytest.fixture(scope="module")
-def egodex_sample(tmp_path_factory):
-    root = tmp_path_factory.mktemp("egodex") / "root"
-    write_samples("egodex", root, seed=0, num_recordings=6)
-    return root
 
 
 @pytest.fixture()
@@ -29,20 +21,6 @@ def egodex_root(egodex_sample, tmp_path):
 
 def _roots(root):
     return [SourceRoot(reader="egodex", root=str(root))]
-
-
-@pytest.fixture()
-def count_reads(monkeypatch):
-    """The recording ids each EgoDex read was asked for, in order."""
-    reads: list[str] = []
-    real = EgoDexReader.read
-
-    def read(self, ref):
-        reads.append(ref.recording_id)
-        return real(self, ref)
-
-    monkeypatch.setattr(EgoDexReader, "read", read)
-    return reads
 
 
 def _file_state(data_dir):
@@ -120,11 +98,11 @@ def test_an_unchanged_shard_is_skipped_without_a_read(egodex_root, tmp_path, mon
     assert _file_state(data_dir) == before  # nothing rewritten either
 
 
-def test_one_changed_file_rereads_its_shard_only(egodex_root, tmp_path, count_reads):
+def test_one_changed_file_rereads_its_shard_only(egodex_root, tmp_path, egodex_reads):
     data_dir = tmp_path / "wh"
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     before = _file_state(data_dir)
-    count_reads.clear()
+    egodex_reads.clear()
     ann = egodex_root / "annotations" / "test" / "basic_pick_place" / "0.json"
     text = ann.read_text()
     st = ann.stat()
@@ -132,7 +110,7 @@ def test_one_changed_file_rereads_its_shard_only(egodex_root, tmp_path, count_re
     os.utime(ann, ns=(st.st_atime_ns, st.st_mtime_ns))  # even with the old mtime
     changed = shards.recording_shard("egodex/test/basic_pick_place/0")
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
-    assert count_reads == ["egodex/test/basic_pick_place/0"]
+    assert egodex_reads == ["egodex/test/basic_pick_place/0"]
     assert [k for k, v in res.shards.items() if v == "read"] == [changed]
     after = _file_state(data_dir)
     others_before = {k: v for k, v in before.items() if k not in _shard_files(before, "egodex", changed)}
@@ -141,16 +119,16 @@ def test_one_changed_file_rereads_its_shard_only(egodex_root, tmp_path, count_re
     assert _shard_files(after, "egodex", changed) != _shard_files(before, "egodex", changed)
 
 
-def test_a_removed_recording_disappears_from_its_shard_only(egodex_root, tmp_path, count_reads):
+def test_a_removed_recording_disappears_from_its_shard_only(egodex_root, tmp_path, egodex_reads):
     data_dir = tmp_path / "wh"
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     before = _file_state(data_dir)
     gone = "egodex/part1/basic_pick_place/2"
     (egodex_root / "part1" / "basic_pick_place" / "2.hdf5").unlink()
-    count_reads.clear()
+    egodex_reads.clear()
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     shard = shards.recording_shard(gone)
-    assert [k for k, v in res.shards.items() if v == "read"] == [shard] and count_reads == []
+    assert [k for k, v in res.shards.items() if v == "read"] == [shard] and egodex_reads == []
     recs = warehouse.read_table(data_dir, "recordings", ["egodex"])["recording_id"].to_pylist()
     assert gone not in recs and len(recs) == 5
     frames = warehouse.read_table(data_dir, "hand_frames", ["egodex"])["recording_id"].to_pylist()
