@@ -1,16 +1,10 @@
 """A backfill over all shards of a source launched the way the UI launches it: the webserver's
 GraphQL `launchPartitionBackfill`, carried out by the daemon of a real `dagster dev` on loopback."""
 
-import json
-import os
-import signal
-import subprocess
-import sys
 import time
-import urllib.request
-from pathlib import Path
 
-from bench.server import free_port
+from dagster_dev_helpers import graphql, running_dagster_dev
+
 from openego_assets import warehouse
 from openego_assets.shards import partition_keys, shard_count
 from orchestration.resources import save_platform_config
@@ -18,18 +12,6 @@ from schemas.records import PlatformConfig, SourceRoot
 
 SOURCE = "hoi4d"  # 4 shards: a backfill over the source is 4 partitions
 ASSETS = ["raw_recordings", "hand_frames", "primitives", "quarantine", "primitive_scores"]
-
-
-def _graphql(port: int, query: str, variables: dict | None = None) -> dict:
-    req = urllib.request.Request(
-        f"http://127.0.0.1:{port}/graphql",
-        data=json.dumps({"query": query, "variables": variables or {}}).encode(),
-        headers={"Content-Type": "application/json"},
-    )
-    with urllib.request.urlopen(req, timeout=30) as r:
-        body = json.loads(r.read())
-    assert "errors" not in body, body["errors"]
-    return body["data"]
 
 
 LAUNCH = """
@@ -62,31 +44,10 @@ def test_a_ui_backfill_over_a_sources_shards_materializes_every_shard(release_sa
     keys = [k for k in partition_keys() if k.startswith(f"{SOURCE}-")]
     assert len(keys) == shard_count(SOURCE) == 4
 
-    port = free_port()
     home = data_dir / "dagster_home"
     home.mkdir(parents=True)
-    env = os.environ | {"DAGSTER_HOME": str(home), "OPENEGO_DATA_DIR": str(data_dir)}
-    dagster = str(Path(sys.executable).parent / "dagster")
-    log = (tmp_path / "dagster-dev.log").open("wb")
-    # Its own process group (like `set -m`): dagster dev then stops on SIGTERM with all its children.
-    proc = subprocess.Popen(
-        [dagster, "dev", "-m", "orchestration.definitions", "-h", "127.0.0.1", "-p", str(port)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    try:
-        deadline = time.time() + 180
-        while True:
-            assert proc.poll() is None, "dagster dev exited"
-            try:
-                _graphql(port, "{ version }")
-                break
-            except OSError:
-                assert time.time() < deadline, "dagster dev did not answer within 180 s"
-                time.sleep(2)
-        launched = _graphql(
+    with running_dagster_dev(data_dir, home, log=tmp_path / "dagster-dev.log") as port:
+        launched = graphql(
             port,
             LAUNCH,
             {"params": {"assetSelection": [{"path": [a]} for a in ASSETS], "partitionNames": keys}},
@@ -97,7 +58,7 @@ def test_a_ui_backfill_over_a_sources_shards_materializes_every_shard(release_sa
         deadline = time.time() + 420  # the daemon picks it up, then one run per 32 shards
         status = None
         while time.time() < deadline:
-            status = _graphql(port, STATUS, {"id": backfill_id})["partitionBackfillOrError"]
+            status = graphql(port, STATUS, {"id": backfill_id})["partitionBackfillOrError"]
             if status.get("status") in (
                 "COMPLETED",
                 "COMPLETED_SUCCESS",
@@ -111,7 +72,7 @@ def test_a_ui_backfill_over_a_sources_shards_materializes_every_shard(release_sa
         assert sorted(status["partitionNames"]) == keys
 
         # Every shard of the source was materialized, each in its own folder with its manifest.
-        mats = _graphql(
+        mats = graphql(
             port,
             '{ assetOrError(assetKey: {path: ["hand_frames"]}) '
             "{ ... on Asset { assetMaterializations(limit: 20) { partition runId } } } }",
@@ -127,11 +88,3 @@ def test_a_ui_backfill_over_a_sources_shards_materializes_every_shard(release_sa
         assert set(frames.column("recording_id").to_pylist()) == set(
             recordings.column("recording_id").to_pylist()
         )
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
-        log.close()
