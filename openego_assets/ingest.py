@@ -37,6 +37,7 @@ import pyarrow.compute as pc
 
 from openego_assets import shards, warehouse
 from openego_assets.annotation.pipeline import annotate_and_score
+from openego_assets.arrow_utils import row_ranges
 from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError, SharedFileError
 from openego_assets.licenses import LICENSES
@@ -643,7 +644,7 @@ class _PublishedRows:
                     warehouse.shard_dir(data_dir, t, source, shard),
                 ) from e
             self.tables[t] = table
-            self.ranges[t] = _row_ranges(table.column("recording_id").to_pylist())
+            self.ranges[t] = row_ranges(table.column("recording_id"))  # a non-contiguous one is read
         stored = self.ranges["recordings"]
         # Copy only recordings the last publish stored whole: a row in every table it must have.
         self.ids = {r for r in wanted if r in stored and r in self.ranges["hand_frames"]}
@@ -651,25 +652,6 @@ class _PublishedRows:
     def rows(self, table: str, recording_id: str) -> pa.Table:
         start, stop = self.ranges[table].get(recording_id, (0, 0))
         return self.tables[table].slice(start, stop - start)
-
-
-def _row_ranges(ids: list[str | None]) -> dict[str, tuple[int, int]]:
-    """recording id -> (first row, one past its last row), for rows grouped by recording (as a
-    shard's tables are written). A recording whose rows are not contiguous is left out: it is read."""
-    out: dict[str, tuple[int, int]] = {}
-    broken: set[str] = set()
-    start = 0
-    for i in range(1, len(ids) + 1):
-        if i == len(ids) or ids[i] != ids[start]:
-            rid = ids[start]
-            if rid is not None:
-                if rid in out:
-                    broken.add(rid)
-                out[rid] = (start, i)
-            start = i
-    for rid in broken:
-        del out[rid]
-    return out
 
 
 class _TableRows:

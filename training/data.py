@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from openego_assets import storage, warehouse
-from openego_assets.arrow_utils import fixed_to_numpy
+from openego_assets.arrow_utils import fixed_to_numpy, row_ranges
 from openego_assets.atomic import atomic_path
 from openego_assets.errors import ReaderError
 from openego_assets.tasks import read_task_texts
@@ -325,13 +325,7 @@ def load_store(
     video_cache = video_cache or VideoFrameCache(cache_dir, image_size)
     row_counts = {"recordings": len(recs), "hand_frames": hf.num_rows, "primitives": len(prims)}
     hf = hf.take(pc.sort_indices(hf, [("recording_id", "ascending"), ("frame_index", "ascending")]))
-    rid_col = hf.column("recording_id").combine_chunks().dictionary_encode()
-    codes = rid_col.indices.to_numpy(zero_copy_only=False)
-    names = rid_col.dictionary.to_pylist()
-    bounds = np.flatnonzero(np.diff(codes)) + 1 if len(codes) else np.zeros(0, np.int64)
-    seg_starts = np.concatenate([[0], bounds]) if len(codes) else np.zeros(0, np.int64)
-    seg_ends = np.concatenate([bounds, [len(codes)]]) if len(codes) else np.zeros(0, np.int64)
-    segments = {names[codes[a]]: (int(a), int(b)) for a, b in zip(seg_starts, seg_ends, strict=True)}
+    segments = row_ranges(hf.column("recording_id"))  # sorted: every recording is one run
     t_all, j_all, v_all = hand_arrays(hf)
     prims_by_rec: dict[str, list[dict]] = {}
     for p in prims:
