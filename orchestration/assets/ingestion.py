@@ -167,8 +167,7 @@ def _ingest_shards(context: AssetExecutionContext, openego: OpenEgoResource) -> 
         for k in sorted(res.shards):
             (skipped if res.shards[k] == "skipped" else read).append(partition_key(source, k))
             digests.append(f"{partition_key(source, k)}={res.digests[k]}")
-    if read or not warehouse.catalog_path(cfg.data_dir).exists():  # nothing published: views as they were
-        warehouse.refresh_catalog(cfg.data_dir)
+    _refresh_catalog(cfg.data_dir, changed=bool(read))
     return _RunOutcome(results, read, skipped, roots_all, DataVersion(_digest(digests)))
 
 
@@ -193,6 +192,13 @@ def _previews(data_dir, results: list[ingest.StageResult], recs: pa.Table, frame
 
 
 _MASK_COLUMNS = ["recording_id", "left_visible", "right_visible"]
+
+
+def _refresh_catalog(data_dir, *, changed: bool) -> None:
+    """Rebuild the catalog's views when a step published something (or there is no catalog yet);
+    a step that changed no file leaves the views as they are."""
+    if changed or not warehouse.catalog_path(data_dir).exists():
+        warehouse.refresh_catalog(data_dir)
 
 
 def _read_shards(data_dir, table: str, keys: list[str], columns: list[str] | None = None):
@@ -495,8 +501,7 @@ def license_manifest(context: AssetExecutionContext, openego: OpenEgoResource) -
     cfg = openego.platform_config()
     sources = sorted(_shards_by_source(context))
     written = [ingest.write_license_manifest(cfg.data_dir, s, only_changed=True) for s in sources]
-    if any(written) or not warehouse.catalog_path(cfg.data_dir).exists():
-        warehouse.refresh_catalog(cfg.data_dir)
+    _refresh_catalog(cfg.data_dir, changed=any(written))
     manifest = warehouse.read_table(cfg.data_dir, "license_manifest")
     # The check over the run's shards (a whole source's recordings is 128 files per run).
     recs = _read_shards(cfg.data_dir, "recordings", list(context.partition_keys), columns=["source"])
@@ -525,8 +530,7 @@ def splits(context: AssetExecutionContext, openego: OpenEgoResource) -> Material
         for shard in shard_list:
             t = ingest.write_splits(cfg.data_dir, source, cfg, shard)
             (skipped if t is None else recomputed).append(partition_key(source, shard))
-    if recomputed or not warehouse.catalog_path(cfg.data_dir).exists():  # else the views are current
-        warehouse.refresh_catalog(cfg.data_dir)
+    _refresh_catalog(cfg.data_dir, changed=bool(recomputed))
     keys = list(context.partition_keys)
     t = _read_shards(cfg.data_dir, "splits", keys)
     recs = _read_shards(cfg.data_dir, "recordings", keys)
