@@ -34,8 +34,9 @@ from typing import overload
 
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
-from openego_assets import shards, warehouse
+from openego_assets import quality, shards, storage, warehouse
 from openego_assets.annotation.pipeline import annotate_and_score
 from openego_assets.arrow_utils import row_ranges
 from openego_assets.atomic import atomic_path
@@ -54,6 +55,11 @@ from schemas.tables import TABLES
 log = logging.getLogger(__name__)
 REMOTE_CACHE_UNUSED = Path(os.devnull)  # listing an S3 root writes nothing
 FLUSH_ROWS = 250_000
+# hand_frames parts: a shard's frames are cut into part files before recordings whose id hashes to
+# 0 modulo this (content-defined: the cuts depend on the ids alone, so recordings that come, go or
+# change elsewhere in the shard leave a part as it was). A re-ingest takes an unchanged part as it
+# is (a hard link) and rewrites only the parts holding changed recordings: ~1/16 of a shard each.
+PART_RECORDINGS = 16
 # The tables one read pass of a shard writes; published together (with its manifest) or not at all.
 SHARD_TABLES = (
     "recordings",
@@ -566,9 +572,12 @@ def ingest_shard(
             f".tmp-shard={shard:03d}-{uuid.uuid4().hex[:8]}"
         )
         try:
+            manifest["hand_frames_parts"] = []
             if refs:  # a shard without recordings only removes what it held: no empty files
-                published_rows = _PublishedRows(data_dir, source, shard, reuse) if reuse else None
-                _read_into(writers, source, refs, shard_result, progress, config, published_rows)
+                published_rows = _PublishedRows(data_dir, source, shard, reuse, old or {}) if reuse else None
+                manifest["hand_frames_parts"] = _read_into(
+                    writers, source, refs, shard_result, progress, config, published_rows
+                )
             n_bad = len(shard_result.quarantined)
             bad_before, total = quarantine_base or (0, shard_result.recordings + n_bad)
             if (
@@ -624,34 +633,169 @@ def _reusable(manifest: dict, old: dict) -> set[str]:
     return {rid for rid, d in manifest["recording_digests"].items() if before.get(rid) == d}
 
 
+def starts_part(recording_id: str) -> bool:
+    """Whether a recording begins a new hand_frames part (`PART_RECORDINGS`)."""
+    digest = hashlib.blake2b(
+        recording_id.encode("utf-8", "surrogateescape"), digest_size=8, person=b"openego-part"
+    ).digest()
+    return int.from_bytes(digest, "big") % PART_RECORDINGS == 0
+
+
 class _PublishedRows:
-    """One shard's currently published rows of the tables a recording's read produces, read back
-    once (through the warehouse's read path: local or s3://), to copy those of unchanged recordings."""
+    """One shard's currently published rows of the tables a recording's read produces, to copy
+    those of unchanged recordings. recordings, primitives and primitive_scores are read back whole
+    (through the warehouse's read path: local or s3://); hand_frames part by part as the copy
+    needs them, where the shard's manifest lists its parts (else whole too)."""
 
-    TABLES = ("recordings", "hand_frames", "primitives", "primitive_scores")
+    TABLES = ("recordings", "primitives", "primitive_scores")
 
-    def __init__(self, data_dir: str | Path, source: str, shard: int, wanted: set[str]):
+    def __init__(self, data_dir: str | Path, source: str, shard: int, wanted: set[str], old: dict):
+        self.data_dir, self.source, self.shard = data_dir, source, shard
         self.tables: dict[str, pa.Table] = {}
         self.ranges: dict[str, dict[str, tuple[int, int]]] = {}
         for t in self.TABLES:
-            try:
-                table = warehouse.read_table(data_dir, t, [source], shard=shard)
-            except (OSError, pa.ArrowException) as e:
-                raise IngestError(
-                    source,
-                    f"the published {t} rows of shard {shard} cannot be read back ({type(e).__name__}: {e})",
-                    f"re-read the shard whole with `openego ingest --source {source} --shard {shard} --force`",
-                    warehouse.shard_dir(data_dir, t, source, shard),
-                ) from e
-            self.tables[t] = table
-            self.ranges[t] = row_ranges(table.column("recording_id"))  # a non-contiguous one is read
+            self._load(t, lambda t=t: warehouse.read_table(data_dir, t, [source], shard=shard))
+        local = storage.warehouse_location(data_dir) is None  # s3://: no lazy reads, no hard links
+        self.parts: list[dict] = (old.get("hand_frames_parts") or []) if local else []
+        self.folder = warehouse.shard_dir(data_dir, "hand_frames", source, shard)
+        if self.parts and not self._parts_as_listed():
+            self.parts = []
+        if self.parts:
+            frame_ids = {r for p in self.parts for r in p["recordings"]}
+        else:  # a warehouse written before manifests listed parts, or on S3: one read of the shard
+            self._load(
+                "hand_frames", lambda: warehouse.read_table(data_dir, "hand_frames", [source], shard=shard)
+            )
+            frame_ids = set(self.ranges["hand_frames"])
+        self.part_of = {r: i for i, p in enumerate(self.parts) for r in p["recordings"]}
+        self._decoded: tuple[int, pa.Table, dict[str, tuple[int, int]]] | None = None
         stored = self.ranges["recordings"]
         # Copy only recordings the last publish stored whole: a row in every table it must have.
-        self.ids = {r for r in wanted if r in stored and r in self.ranges["hand_frames"]}
+        self.ids = {r for r in wanted if r in stored and r in frame_ids}
+
+    def _parts_as_listed(self) -> bool:
+        """Whether the shard's files are the manifest's parts (names and row counts, from the
+        footers): a listing that does not match is not trusted, the shard is read back whole."""
+        files = {p.name for p in self.folder.glob("*.parquet")} if self.folder.is_dir() else set()
+        listed = {p["file"] for p in self.parts if p["file"] is not None}
+        if files != listed:
+            return False
+        try:
+            return all(
+                pq.read_metadata(self.folder / p["file"]).num_rows == p["rows"]
+                for p in self.parts
+                if p["file"] is not None
+            )
+        except (OSError, pa.ArrowException):
+            return False
+
+    def _load(self, table: str, read: Callable[[], pa.Table]) -> None:
+        try:
+            t = read()
+        except (OSError, pa.ArrowException) as e:
+            raise self._unreadable(table, e) from e
+        self.tables[table] = t
+        self.ranges[table] = row_ranges(t.column("recording_id"))  # a non-contiguous one is read
+
+    def _unreadable(self, table: str, e: BaseException) -> IngestError:
+        return IngestError(
+            self.source,
+            f"the published {table} rows of shard {self.shard} cannot be read back ({type(e).__name__}: {e})",
+            f"re-read the shard whole with `openego ingest --source {self.source} --shard {self.shard} --force`",
+            warehouse.shard_dir(self.data_dir, table, self.source, self.shard),
+        )
 
     def rows(self, table: str, recording_id: str) -> pa.Table:
+        if table == "hand_frames" and self.parts:
+            i = self.part_of[recording_id]
+            if self._decoded is None or self._decoded[0] != i:  # the copy walks the parts in order
+                file = self.parts[i]["file"]
+                if file is None:  # a part of recordings without frames
+                    t = TABLES["hand_frames"].empty_table()
+                else:
+                    try:
+                        t = warehouse.read_parquet(self.folder / file, schema=TABLES["hand_frames"])
+                    except (OSError, pa.ArrowException) as e:
+                        raise self._unreadable("hand_frames", e) from e
+                self._decoded = (i, t, row_ranges(t.column("recording_id")))
+            _, t, ranges = self._decoded
+            start, stop = ranges.get(recording_id, (0, 0))
+            return t.slice(start, stop - start)
         start, stop = self.ranges[table].get(recording_id, (0, 0))
         return self.tables[table].slice(start, stop - start)
+
+    def linkable_part(self, recording_id: str, order: list[str], position: dict[str, int]) -> dict | None:
+        """The published part that begins with `recording_id`, if it can be taken as it is: its
+        recordings all unchanged, next to each other in the shard's order now, the one after them
+        (if any) beginning a part, and its file present."""
+        i = self.part_of.get(recording_id)
+        if i is None or self.parts[i]["recordings"][0] != recording_id:
+            return None
+        part = self.parts[i]
+        ids = part["recordings"]
+        at = position[recording_id]
+        if order[at : at + len(ids)] != ids or not all(r in self.ids for r in ids):
+            return None
+        if at + len(ids) < len(order) and not starts_part(order[at + len(ids)]):
+            return None
+        if part["file"] is not None and not (self.folder / part["file"]).is_file():
+            return None
+        return part
+
+
+class _FrameParts:
+    """A shard's hand_frames written as part files cut before each recording that `starts_part`,
+    in pieces of FLUSH_ROWS rows (bounded memory), each part listed for the manifest with its
+    recordings, rows and check statistics (`quality.frame_stats`). A published part whose
+    recordings are all unchanged is taken as it is (`link`)."""
+
+    def __init__(self, writer: warehouse.PartitionWriter, source: str):
+        self.writer, self.source = writer, source
+        self.parts: list[dict] = []
+        self.ids: list[str] = []  # the open part's recordings
+        self._file: warehouse.PartFile | None = None
+        self._batch: list[pa.Table] = []
+        self._batch_rows = 0
+        self._stats: list[dict] = []
+
+    def add(self, recording_id: str, rows: pa.Table) -> None:
+        if self.ids and starts_part(recording_id):
+            self.close_part()
+        self.ids.append(recording_id)
+        if rows.num_rows:
+            self._batch.append(rows)
+            self._batch_rows += rows.num_rows
+        if self._batch_rows >= FLUSH_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._batch:
+            return
+        t = pa.concat_tables(self._batch)
+        if self._file is None:
+            self._file = self.writer.open_part()
+        self._file.write(t)
+        self._stats.append(quality.frame_stats(t, self.source))
+        self._batch, self._batch_rows = [], 0
+
+    def close_part(self) -> None:
+        if not self.ids:
+            return
+        self._flush()
+        file = self._file.close() if self._file is not None else None
+        stats = quality.combine_frame_stats(self._stats)
+        self.parts.append({"file": file, "recordings": self.ids, "rows": stats["rows"], "stats": stats})
+        self.ids, self._file, self._stats = [], None, []
+
+    def link(self, folder: Path, part: dict) -> None:
+        """Take a published part as the next one: its file hard-linked, its listing kept."""
+        self.close_part()
+        file = self.writer.add_file(folder / part["file"]) if part["file"] is not None else None
+        self.parts.append({**part, "file": file})
+
+    def finish(self) -> list[dict]:
+        self.close_part()
+        return self.parts
 
 
 class _TableRows:
@@ -689,27 +833,44 @@ def _read_into(
     progress: Callable[[str], None] | None,
     config: PlatformConfig,
     published: _PublishedRows | None = None,
-) -> None:
+) -> list[dict]:
     """The read pass of one shard: every table's rows into its writer's temp folder (frames in
-    batches). A recording in `published.ids` is not read: its published rows are copied, in the
-    place a read would have put them, so the shard's tables equal those of a full read."""
-    frames_w = writers["hand_frames"]
+    parts, `_FrameParts`). A recording in `published.ids` is not read: its published rows are
+    copied, in the place a read would have put them, so the shard's tables equal those of a full
+    read; a published part of such recordings only is taken whole. Returns the parts' listing."""
+    frames = _FrameParts(writers["hand_frames"], source)
     recs_rows, prim_rows, score_rows = (
         _TableRows("recordings"), _TableRows("primitives"), _TableRows("primitive_scores"),
     )  # fmt: skip
-    batch: list[pa.Table] = []
-    batch_rows = 0
     reuse = published.ids if published is not None else set()
+    order = [ref.recording_id for ref, _, _ in refs]
+    position: dict[str, int] = {}
+    for i, rid in enumerate(order):
+        position.setdefault(rid, i)
+    linked: list[str] = []  # the rest of a part taken whole: their frames are in it
     for name, data in iter_refs(source, refs, result.quarantined.append, reuse=reuse):
         if isinstance(data, str):  # an unchanged recording: its rows as published
             assert published is not None
-            t = published.rows("hand_frames", data)
             recs_rows.add_table(published.rows("recordings", data))
             prims_t = published.rows("primitives", data)
             prim_rows.add_table(prims_t)
             score_rows.add_table(published.rows("primitive_scores", data))
             result.reused += 1
             n_prims = prims_t.num_rows
+            if linked:
+                if linked.pop(0) != data:
+                    raise AssertionError(f"{data}: not the next recording of the part taken whole")
+                n_frames = 0
+            else:
+                part = published.linkable_part(data, order, position)
+                if part is not None and (not frames.ids or starts_part(data)):
+                    frames.link(published.folder, part)
+                    linked = list(part["recordings"][1:])
+                    n_frames = part["rows"]
+                else:
+                    t = published.rows("hand_frames", data)
+                    frames.add(data, t)
+                    n_frames = t.num_rows
         else:
             try:
                 rec, prims, t, scores = _recording_tables(data)
@@ -725,16 +886,14 @@ def _read_into(
             n_prims = len(prims)
             if progress:
                 progress(data.recording_id)
-        batch.append(t)
-        batch_rows += t.num_rows
+            frames.add(data.recording_id, t)
+            n_frames = t.num_rows
         result.recordings += 1
-        result.frames += t.num_rows
+        result.frames += n_frames
         result.primitives += n_prims
-        if batch_rows >= FLUSH_ROWS:
-            frames_w.write(pa.concat_tables(batch))
-            batch, batch_rows = [], 0
-    if batch:
-        frames_w.write(pa.concat_tables(batch))
+    if linked:
+        raise AssertionError(f"the part taken whole lacks {linked[:3]}")
+    parts = frames.finish()
     recs = recs_rows.table()
     writers["recordings"].write(recs)
     prims_t = prim_rows.table()
@@ -743,6 +902,7 @@ def _read_into(
     writers["quarantine"].write(_records_table([q.model_dump() for q in result.quarantined], "quarantine"))
     writers["splits"].write(compute_splits(recs, config))
     writers["tasks"].write(tasks_table(recs))
+    return parts
 
 
 def write_license_manifest(data_dir: str | Path, source: str, *, only_changed: bool = False) -> int:

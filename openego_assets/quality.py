@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from openego_assets import warehouse
 from openego_assets.transforms.geometry import finite_xyz
@@ -54,6 +55,24 @@ def check_visible_in_front(frames: pa.Table) -> CheckOutcome:
     return CheckOutcome(behind == 0, f"{behind} visible joints have z <= 0", meta)
 
 
+def _rows_by_recording(ids: pa.ChunkedArray) -> list[tuple[str | None, np.ndarray]]:
+    """(recording id, its row numbers) in the order the ids first appear; one pass (a comparison
+    of every row per recording was quadratic in a shard's recordings)."""
+    if len(ids) == 0:
+        return []
+    enc = pc.dictionary_encode(ids.combine_chunks())
+    codes = enc.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+    names = enc.dictionary.to_pylist()
+    order = np.argsort(codes, kind="stable")
+    values, first, counts = np.unique(codes, return_index=True, return_counts=True)
+    stops = np.cumsum(counts)
+    groups = [
+        (None if c < 0 else names[c], order[stop - n : stop])
+        for c, n, stop in zip(values.tolist(), counts.tolist(), stops.tolist(), strict=True)
+    ]
+    return [groups[i] for i in np.argsort(first, kind="stable").tolist()]
+
+
 def check_bone_lengths_stable(frames: pa.Table, source: str) -> CheckOutcome:
     """Per recording and hand, the largest coefficient of variation of a bone length."""
     limit = BONE_CV_LIMIT.get(source, DEFAULT_BONE_CV_LIMIT)
@@ -61,9 +80,7 @@ def check_bone_lengths_stable(frames: pa.Table, source: str) -> CheckOutcome:
     # Decode once and group in numpy: Arrow's filter/take on nested fixed-size lists is not trusted
     # (pyarrow 26 returns garbage for sliced inputs).
     f = warehouse.hand_frames_from_arrow(frames)
-    ids = np.asarray(frames.column("recording_id").to_pylist(), dtype=object)
-    for rid in dict.fromkeys(ids.tolist()):
-        sel = ids == rid
+    for rid, sel in _rows_by_recording(frames.column("recording_id")):
         for hand in ("left", "right"):
             cv = bone_length_cv(f.joints(hand)[sel], f.visible(hand)[sel])
             if cv > worst:
@@ -130,4 +147,76 @@ def check_recording_ids(recordings: pa.Table) -> CheckOutcome:
     dup = len(rows) - len({r["recording_id"] for r in rows})
     return CheckOutcome(
         not bad and dup == 0, f"{len(bad)} malformed ids, {dup} duplicates", {"malformed": bad[:5]}
+    )
+
+
+# --- hand-frame checks from statistics kept per part file -----------------------------------
+# The ingest computes these when it writes a part of hand_frames and keeps them in the shard's
+# manifest, so the checks of a shard whose parts did not change read no frames back. Every field
+# combines exactly over parts (sums, min/max, the first worst bone).
+
+
+def frame_stats(frames: pa.Table, source: str) -> dict:
+    """The hand-frame checks' statistics of some rows (whole recordings) of one source, as JSON."""
+    if not frames.num_rows:
+        return combine_frame_stats([])
+    front = check_visible_in_front(frames).metadata
+    bones = check_bone_lengths_stable(frames, source).metadata
+    f = warehouse.hand_frames_from_arrow(frames)
+    wrist = f.right_joints[:, 0][f.right_visible[:, 0]]
+    return {
+        "rows": frames.num_rows,
+        "recordings": len(pc.unique(frames.column("recording_id"))),
+        "bad_joints": check_visible_joints_finite(frames).metadata["bad_joints"],
+        "behind_camera": front["behind_camera"],
+        "min_z_m": front["min_z_m"],
+        "max_z_m": front["max_z_m"],
+        "left_visible": int(f.left_visible.sum()),
+        "right_visible": int(f.right_visible.sum()),
+        "frames_with_a_hand": int((f.left_visible.any(1) | f.right_visible.any(1)).sum()),
+        "right_wrist_sum": [float(x) for x in wrist.astype(np.float64).sum(0)],
+        "right_wrist_n": len(wrist),
+        "bones": bones,
+    }
+
+
+def combine_frame_stats(parts: list[dict]) -> dict:
+    """The statistics of several parts' rows together (of one source: one bone limit)."""
+    zmins = [p["min_z_m"] for p in parts if p["min_z_m"] is not None]
+    zmaxs = [p["max_z_m"] for p in parts if p["max_z_m"] is not None]
+    worst = None
+    for p in parts:  # the first of the largest, as one pass over all the rows finds it
+        if p["bones"]["worst_recording"] is not None and (
+            worst is None or p["bones"]["worst_cv"] > worst["worst_cv"]
+        ):
+            worst = p["bones"]
+    limits = [p["bones"]["limit"] for p in parts]
+    return {
+        "rows": sum(p["rows"] for p in parts),
+        "recordings": sum(p["recordings"] for p in parts),
+        "bad_joints": sum(p["bad_joints"] for p in parts),
+        "behind_camera": sum(p["behind_camera"] for p in parts),
+        "min_z_m": min(zmins) if zmins else None,
+        "max_z_m": max(zmaxs) if zmaxs else None,
+        "left_visible": sum(p["left_visible"] for p in parts),
+        "right_visible": sum(p["right_visible"] for p in parts),
+        "frames_with_a_hand": sum(p["frames_with_a_hand"] for p in parts),
+        "right_wrist_sum": [float(sum(p["right_wrist_sum"][i] for p in parts)) for i in range(3)],
+        "right_wrist_n": sum(p["right_wrist_n"] for p in parts),
+        "bones": worst
+        or {
+            "worst_cv": 0.0,
+            "limit": limits[0] if limits else DEFAULT_BONE_CV_LIMIT,
+            "worst_recording": None,
+        },
+    }
+
+
+def bone_outcome(stats: dict) -> CheckOutcome:
+    """`check_bone_lengths_stable`'s outcome from the statistics of the rows it would look at."""
+    b = stats["bones"]
+    return CheckOutcome(
+        b["worst_cv"] <= b["limit"],
+        f"worst bone-length variation {b['worst_cv']:.4f} (limit {b['limit']}) in {b['worst_recording']}",
+        dict(b),
     )

@@ -197,6 +197,15 @@ class PartitionWriter:
         self.parts += 1
         self.rows += table.num_rows
 
+    def open_part(self) -> PartFile:
+        """The next part file, written in pieces (each `write` appends row groups); for parts cut
+        where the caller chooses, e.g. at recording boundaries, with bounded memory."""
+        if self.routed:
+            raise ValueError(f"a whole-source writer of {self.schema_name} routes rows; write them")
+        path = self.tmp / f"part-{self.parts:05d}.parquet"
+        self.parts += 1
+        return PartFile(self, path)
+
     def _write_routed(self, table: pa.Table) -> None:
         if table.num_rows == 0:
             return
@@ -211,9 +220,9 @@ class PartitionWriter:
         for k in np.unique(row_shard):
             self._write_part(self.tmp / shard_name(int(k)), table.filter(pa.array(row_shard == k)))
 
-    def add_file(self, path: Path) -> None:
+    def add_file(self, path: Path) -> str:
         """Take a finished Parquet file of this table's schema as the next part, as a hard link
-        (a copy across file systems): no decode, no re-encode."""
+        (a copy across file systems): no decode, no re-encode. Returns the part's file name."""
         if self.routed:
             raise ValueError(f"{path}: a whole-source writer of {self.schema_name} routes rows; write them")
         meta = pq.read_metadata(path)
@@ -226,6 +235,7 @@ class PartitionWriter:
             shutil.copy2(path, dest)
         self.parts += 1
         self.rows += meta.num_rows
+        return dest.name
 
     def commit(self) -> int:
         loc = storage.warehouse_location(self.data_dir)
@@ -241,6 +251,25 @@ class PartitionWriter:
     def abort(self) -> None:
         if not self.journaled:
             shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+class PartFile:
+    """One part file of a `PartitionWriter`, open for appending row groups (`open_part`)."""
+
+    def __init__(self, owner: PartitionWriter, path: Path):
+        self.owner, self.path, self.rows = owner, path, 0
+        self._w = pq.ParquetWriter(path, owner.schema, **owner.parquet_options)
+
+    def write(self, table: pa.Table) -> None:
+        table = table.select(self.owner.schema.names).cast(self.owner.schema)
+        self._w.write_table(table, row_group_size=self.owner.row_group_size)
+        self.rows += table.num_rows
+        self.owner.rows += table.num_rows
+
+    def close(self) -> str:
+        """Finish the file; returns its name within the partition."""
+        self._w.close()
+        return self.path.name
 
 
 @contextmanager

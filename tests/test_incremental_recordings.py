@@ -17,10 +17,14 @@ COMPARED = ("recordings", "hand_frames", "primitives", "primitive_scores", "spli
 SHARED = "shared_calibration.json"
 
 
-@pytest.fixture()
-def egodex_root(egodex_sample, tmp_path, monkeypatch):
-    # One shard holds every recording, so a changed one has neighbours to reuse.
+@pytest.fixture(params=[None, 1, 2], ids=["parts-default", "part-per-recording", "parts-of-2"])
+def egodex_root(egodex_sample, tmp_path, monkeypatch, request):
+    # One shard holds every recording, so a changed one has neighbours to reuse. hand_frames parts
+    # as the ingest cuts them (the 6 recordings in one part or two), one per recording (every
+    # unchanged part taken whole), or of ~2 (parts taken whole and parts rewritten, mixed).
     monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
+    if request.param is not None:
+        monkeypatch.setattr(ingest, "PART_RECORDINGS", request.param)
     root = tmp_path / "root"
     shutil.copytree(egodex_sample, root)
     return root
@@ -60,6 +64,10 @@ def _assert_same_as_a_forced_full_read(data_dir, root, tmp_path):
         assert got.num_rows == want.num_rows > 0, table
         assert got.schema == want.schema, table
         assert _comparable(got).equals(_comparable(want)), table  # same rows in the same order
+    # The same parts, cut at the same recordings, with the same check statistics.
+    parts = [warehouse.read_manifest(d, "egodex", 0)["hand_frames_parts"] for d in (data_dir, full)]
+    assert [p["recordings"] for p in parts[0]] == [p["recordings"] for p in parts[1]]
+    assert [p["stats"] for p in parts[0]] == [p["stats"] for p in parts[1]]
 
 
 def _touch_hdf5(root, native_id):
@@ -222,3 +230,69 @@ def test_reuse_reads_the_published_rows_back_from_an_s3_warehouse(
     res = ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     assert egodex_reads == [changed] and (res.recordings, res.reused) == (6, 5)
     _assert_same_as_a_forced_full_read(data_dir, egodex_root, tmp_path)
+
+
+def _part_inodes(data_dir) -> dict[tuple[str, ...], int]:
+    """The hand_frames part files of shard 0 by the recordings they hold: their inodes."""
+    folder = warehouse.shard_dir(data_dir, "hand_frames", "egodex", 0)
+    parts = warehouse.read_manifest(data_dir, "egodex", 0)["hand_frames_parts"]
+    return {tuple(p["recordings"]): (folder / p["file"]).stat().st_ino for p in parts}
+
+
+def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
+    tmp_path, egodex_sample, monkeypatch
+):
+    """A part per recording: a re-ingest after one recording changed hard-links the five other
+    parts (same files: nothing decoded or encoded) and writes one; the checks read no frames."""
+    from orchestration.assets import ingestion
+
+    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
+    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)
+    root = tmp_path / "root"
+    shutil.copytree(egodex_sample, root)
+    data_dir = tmp_path / "wh"
+    ingest.ingest_source(data_dir, "egodex", _roots(root))
+    before = _part_inodes(data_dir)
+    assert len(before) == 6 and all(len(k) == 1 for k in before)
+    _touch_hdf5(root, "part1/basic_pick_place/2")
+    decoded: list[str] = []
+    real_read = warehouse.read_parquet
+
+    def read_parquet(f, **kwargs):
+        if "hand_frames" in str(f):
+            decoded.append(str(f))
+        return real_read(f, **kwargs)
+
+    monkeypatch.setattr(warehouse, "read_parquet", read_parquet)
+    res = ingest.ingest_source(data_dir, "egodex", _roots(root))
+    meta, checks = ingestion._frames_checks(data_dir, ["egodex-000"])
+    monkeypatch.setattr(warehouse, "read_parquet", real_read)
+    assert (res.recordings, res.reused) == (6, 5) and decoded == []
+    after = _part_inodes(data_dir)
+    assert after.keys() == before.keys()
+    changed = ("egodex/part1/basic_pick_place/2",)
+    assert after[changed] != before[changed]
+    assert {k: v for k, v in after.items() if k != changed} == {
+        k: v for k, v in before.items() if k != changed
+    }
+    assert meta["frames"] == warehouse.read_table(data_dir, "hand_frames", ["egodex"]).num_rows
+    assert all(c.passed for c in checks.values())
+    _assert_same_as_a_forced_full_read(data_dir, root, tmp_path)
+
+
+def test_a_part_listing_that_does_not_match_the_files_is_not_trusted(tmp_path, egodex_sample, monkeypatch):
+    """A shard whose part files are not those its manifest lists (here one removed by hand) is read
+    back whole: the recording whose frames are gone is read again, never copied without frames."""
+    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
+    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)
+    root = tmp_path / "root"
+    shutil.copytree(egodex_sample, root)
+    data_dir = tmp_path / "wh"
+    ingest.ingest_source(data_dir, "egodex", _roots(root))
+    parts = warehouse.read_manifest(data_dir, "egodex", 0)["hand_frames_parts"]
+    lost = parts[0]
+    (warehouse.shard_dir(data_dir, "hand_frames", "egodex", 0) / lost["file"]).unlink()
+    _touch_hdf5(root, "part1/basic_pick_place/2")
+    res = ingest.ingest_source(data_dir, "egodex", _roots(root))
+    assert (res.recordings, res.reused) == (6, 4)  # the changed one and the one without its frames
+    _assert_same_as_a_forced_full_read(data_dir, root, tmp_path)

@@ -227,22 +227,38 @@ def test_a_sources_backfill_is_cut_into_range_runs():
     assert shard_runs("hocap", []) == []
 
 
-def test_the_ingest_assets_frame_checks_read_one_shard_at_a_time_and_agree_with_the_whole(
-    egodex_root, tmp_path, monkeypatch
+@pytest.mark.parametrize("listing", ["parts", "no parts"])
+def test_the_ingest_assets_frame_checks_agree_with_the_whole_reading_no_frames_or_one_shard_at_a_time(
+    egodex_root, tmp_path, monkeypatch, listing
 ):
-    """The hand-frame checks and metadata of a run are combined shard by shard (a backfill run holds
-    up to 32 shards): the same answers as over all its frames at once, one shard read at a time."""
+    """The hand-frame checks and metadata of a run are combined from the statistics each shard's
+    manifest keeps per part file (no frames read back; here a part per recording, 2 shards); a manifest written before parts were listed makes them read the shard,
+    one at a time (a backfill run holds up to 32 shards). Both give the answers of the checks run
+    over all the frames at once."""
+    import json
+
     import numpy as np
 
     from openego_assets import quality
     from orchestration.assets import ingestion
     from orchestration.partitions import partition_key
 
+    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)  # a part per recording
+    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 2)  # several recordings a shard
     data_dir = tmp_path / "wh"
     ingest.ingest_source(data_dir, "egodex", _roots(egodex_root))
     keys = sorted({partition_key("egodex", int(f.parent.name.split("=")[1]))
                    for f in warehouse.table_files(data_dir, "hand_frames", "egodex")})  # fmt: skip
-    assert len(keys) == 6
+    assert len(keys) == 2
+    shard_ids = [int(k.rsplit("-", 1)[1]) for k in keys]
+    listed = [warehouse.read_manifest(data_dir, "egodex", k)["hand_frames_parts"] for k in shard_ids]
+    assert max(len(p) for p in listed) > 1  # some shard has several parts
+    if listing == "no parts":
+        for k in shard_ids:
+            path = warehouse.manifest_path(data_dir, "egodex", k)
+            m = json.loads(path.read_text())
+            del m["hand_frames_parts"]
+            path.write_text(json.dumps(m))
     sizes: list[int] = []
     real_read = warehouse.read_table
 
@@ -256,13 +272,21 @@ def test_the_ingest_assets_frame_checks_read_one_shard_at_a_time_and_agree_with_
     meta, checks = ingestion._frames_checks(data_dir, keys)
     monkeypatch.setattr(warehouse, "read_table", real_read)
     whole = warehouse.read_table(data_dir, "hand_frames", ["egodex"])
-    assert len(sizes) == 6 and max(sizes) < whole.num_rows and meta["frames"] == whole.num_rows
+    if listing == "parts":
+        assert sizes == []
+    else:
+        assert len(sizes) == 2 and max(sizes) < whole.num_rows
+    assert meta["frames"] == whole.num_rows
+    assert meta["recordings"] == len(set(whole.column("recording_id").to_pylist()))
     f = warehouse.hand_frames_from_arrow(whole)
     assert np.isclose(meta["left_visible_fraction"], f.left_visible.mean())
     assert np.isclose(meta["frames_with_a_hand"], (f.left_visible.any(1) | f.right_visible.any(1)).mean())
+    wrist = f.right_joints[:, 0][f.right_visible[:, 0]].astype(np.float64).mean(0)
+    assert meta["right_wrist_mean_m"].value == [round(float(x), 4) for x in wrist]
     assert checks["finite"].metadata == quality.check_visible_joints_finite(whole).metadata
     assert checks["in_front"].metadata == pytest.approx(quality.check_visible_in_front(whole).metadata)
     want = quality.check_bone_lengths_stable(whole, "egodex")
     assert (checks["bones"].passed, checks["bones"].metadata["worst_cv"]) == (
         want.passed, pytest.approx(want.metadata["worst_cv"])
     )  # fmt: skip
+    assert checks["bones"].metadata["worst_recording"] == want.metadata["worst_recording"]

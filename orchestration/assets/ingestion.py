@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import duckdb
-import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 from dagster import (
@@ -216,48 +215,41 @@ def _read_shards(data_dir, table: str, keys: list[str], columns: list[str] | Non
     return pa.concat_tables(parts) if parts else empty
 
 
+def _shard_frame_stats(data_dir, source: str, shard: int) -> dict:
+    """The hand-frame statistics of one shard: from its manifest's parts (computed when the ingest
+    wrote them), else (a warehouse written before parts kept them) from its rows read back."""
+    manifest = warehouse.read_manifest(data_dir, source, shard) or {}
+    parts = manifest.get("hand_frames_parts")
+    if parts is not None and all("stats" in p for p in parts):
+        return quality.combine_frame_stats([p["stats"] for p in parts])
+    return quality.frame_stats(warehouse.read_table(data_dir, "hand_frames", [source], shard=shard), source)
+
+
 def _frames_checks(data_dir, keys: list[str]) -> tuple[dict, dict[str, quality.CheckOutcome]]:
-    """The hand-frame checks and metadata over the shards `keys`, one shard in memory at a time
-    (a backfill run holds up to 32 shards: millions of frames), combined as over all of them."""
-    bad = behind = rows = recordings = hand_frames = 0
-    vis = {"left": 0, "right": 0}
-    zmin, zmax = np.inf, -np.inf
-    wrist_sum, wrist_n = np.zeros(3), 0
-    bones: list[quality.CheckOutcome] = []
-    for key in keys:
-        source, shard = parse_partition_key(key)
-        t = warehouse.read_table(data_dir, "hand_frames", [source], shard=shard)
-        if not t.num_rows:
-            continue
-        bad += quality.check_visible_joints_finite(t).metadata["bad_joints"]
-        front = quality.check_visible_in_front(t).metadata
-        behind += front["behind_camera"]
-        zmin = min(zmin, front["min_z_m"] if front["min_z_m"] is not None else np.inf)
-        zmax = max(zmax, front["max_z_m"] if front["max_z_m"] is not None else -np.inf)
-        bones.append(quality.check_bone_lengths_stable(t, source))  # each with its source's limit
-        f = warehouse.hand_frames_from_arrow(t)
-        rows += t.num_rows
-        recordings += len(pc.unique(t.column("recording_id")))
-        vis["left"] += int(f.left_visible.sum())
-        vis["right"] += int(f.right_visible.sum())
-        hand_frames += int((f.left_visible.any(1) | f.right_visible.any(1)).sum())
-        wrist = f.right_joints[:, 0][f.right_visible[:, 0]]
-        wrist_sum += wrist.astype(np.float64).sum(0)
-        wrist_n += len(wrist)
+    """The hand-frame checks and metadata over the shards `keys`, combined as over all of them
+    (from the statistics each shard's manifest keeps per part: no frames are read back)."""
+    per_shard = [
+        (parse_partition_key(k)[0], _shard_frame_stats(data_dir, *parse_partition_key(k))) for k in keys
+    ]
+    st = quality.combine_frame_stats([s for _, s in per_shard])
+    bones = [quality.bone_outcome(s) for _, s in per_shard if s["rows"]]  # each with its source's limit
+    rows, bad, behind = st["rows"], st["bad_joints"], st["behind_camera"]
     joints = max(rows * NUM_JOINTS, 1)
+    wrist_n = st["right_wrist_n"]
     meta = {
         "frames": rows,
-        "recordings": recordings,
-        "left_visible_fraction": vis["left"] / joints if rows else 0.0,
-        "right_visible_fraction": vis["right"] / joints if rows else 0.0,
-        "frames_with_a_hand": hand_frames / rows if rows else 0.0,
+        "recordings": st["recordings"],
+        "left_visible_fraction": st["left_visible"] / joints if rows else 0.0,
+        "right_visible_fraction": st["right_visible"] / joints if rows else 0.0,
+        "frames_with_a_hand": st["frames_with_a_hand"] / rows if rows else 0.0,
         "right_wrist_mean_m": MetadataValue.json(
-            [round(float(x), 4) for x in wrist_sum / wrist_n] if wrist_n else []
+            [round(x / wrist_n, 4) for x in st["right_wrist_sum"]] if wrist_n else []
         ),
         "paths": MetadataValue.json(
             [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
         ),
     }
+    zmin, zmax = st["min_z_m"], st["max_z_m"]
     failing = [o for o in bones if not o.passed]
     worst = max(failing or bones, key=lambda o: o.metadata["worst_cv"], default=None)
     checks = {
@@ -267,8 +259,8 @@ def _frames_checks(data_dir, keys: list[str]) -> tuple[dict, dict[str, quality.C
             f"{behind} visible joints have z <= 0",
             {
                 "behind_camera": behind,
-                "min_z_m": float(zmin) if np.isfinite(zmin) else None,
-                "max_z_m": float(zmax) if np.isfinite(zmax) else None,
+                "min_z_m": zmin,
+                "max_z_m": zmax,
             },
         ),
         "bones": quality.CheckOutcome(not failing, worst.description, worst.metadata)
