@@ -654,7 +654,7 @@ class _PublishedRows:
         self.tables: dict[str, pa.Table] = {}
         self.ranges: dict[str, dict[str, tuple[int, int]]] = {}
         for t in self.TABLES:
-            self._load(t, lambda t=t: warehouse.read_table(data_dir, t, [source], shard=shard))
+            self._load(t)
         local = storage.warehouse_location(data_dir) is None  # s3://: no lazy reads, no hard links
         self.parts: list[dict] = (old.get("hand_frames_parts") or []) if local else []
         self.folder = warehouse.shard_dir(data_dir, "hand_frames", source, shard)
@@ -663,9 +663,7 @@ class _PublishedRows:
         if self.parts:
             frame_ids = {r for p in self.parts for r in p["recordings"]}
         else:  # a warehouse written before manifests listed parts, or on S3: one read of the shard
-            self._load(
-                "hand_frames", lambda: warehouse.read_table(data_dir, "hand_frames", [source], shard=shard)
-            )
+            self._load("hand_frames")
             frame_ids = set(self.ranges["hand_frames"])
         self.part_of = {r: i for i, p in enumerate(self.parts) for r in p["recordings"]}
         self._decoded: tuple[int, pa.Table, dict[str, tuple[int, int]]] | None = None
@@ -680,18 +678,22 @@ class _PublishedRows:
         listed = {p["file"] for p in self.parts if p["file"] is not None}
         if files != listed:
             return False
+        schema = TABLES["hand_frames"]
         try:
-            return all(
-                pq.read_metadata(self.folder / p["file"]).num_rows == p["rows"]
-                for p in self.parts
-                if p["file"] is not None
-            )
+            for p in self.parts:
+                if p["file"] is not None:
+                    meta = pq.read_metadata(self.folder / p["file"])
+                    if meta.num_rows != p["rows"] or not meta.schema.to_arrow_schema().equals(
+                        schema, check_metadata=False
+                    ):
+                        return False
         except (OSError, pa.ArrowException):
             return False
+        return True
 
-    def _load(self, table: str, read: Callable[[], pa.Table]) -> None:
+    def _load(self, table: str) -> None:
         try:
-            t = read()
+            t = warehouse.read_table(self.data_dir, table, [self.source], shard=self.shard)
         except (OSError, pa.ArrowException) as e:
             raise self._unreadable(table, e) from e
         self.tables[table] = t
@@ -788,9 +790,17 @@ class _FrameParts:
         self.ids, self._file, self._stats = [], None, []
 
     def link(self, folder: Path, part: dict) -> None:
-        """Take a published part as the next one: its file hard-linked, its listing kept."""
+        """Take a published part as the next one: its file hard-linked, its listing kept (its
+        statistics computed again if they are of another format)."""
         self.close_part()
-        file = self.writer.add_file(folder / part["file"]) if part["file"] is not None else None
+        if part["file"] is not None and part.get("stats", {}).get("format") != quality.FRAME_STATS_FORMAT:
+            rows = warehouse.read_parquet(folder / part["file"], schema=TABLES["hand_frames"])
+            part = {**part, "stats": quality.frame_stats(rows, self.source)}
+        file = (  # its footer was read by _PublishedRows
+            self.writer.add_file(folder / part["file"], checked_rows=part["rows"])
+            if part["file"] is not None
+            else None
+        )
         self.parts.append({**part, "file": file})
 
     def finish(self) -> list[dict]:
@@ -821,7 +831,8 @@ class _TableRows:
     def table(self) -> pa.Table:
         self._flush()
         schema = TABLES[self.name]
-        parts = [p.select(schema.names).cast(schema) for p in self.parts]
+        # Copied slices are of the schema already: a cast each (hundreds a shard) costs more than the copy.
+        parts = [p if p.schema.equals(schema) else p.select(schema.names).cast(schema) for p in self.parts]
         return pa.concat_tables(parts) if parts else schema.empty_table()
 
 

@@ -11,6 +11,7 @@ import pyarrow.compute as pc
 from openego_assets import warehouse
 from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.skeleton import bone_length_cv
+from schemas.joints import NUM_JOINTS
 
 # Hands detected per frame and back-projected with depth are not rigid skeletons: their bone
 # lengths jitter with the landmarks and the depth. Model-based sources must be near-rigid.
@@ -156,15 +157,19 @@ def check_recording_ids(recordings: pa.Table) -> CheckOutcome:
 # combines exactly over parts (sums, min/max, the first worst bone).
 
 
+FRAME_STATS_FORMAT = 1  # statistics of another format are computed again from the rows
+
+
 def frame_stats(frames: pa.Table, source: str) -> dict:
     """The hand-frame checks' statistics of some rows (whole recordings) of one source, as JSON."""
     if not frames.num_rows:
-        return combine_frame_stats([])
+        return combine_frame_stats([], source)
     front = check_visible_in_front(frames).metadata
     bones = check_bone_lengths_stable(frames, source).metadata
     f = warehouse.hand_frames_from_arrow(frames)
     wrist = f.right_joints[:, 0][f.right_visible[:, 0]]
     return {
+        "format": FRAME_STATS_FORMAT,
         "rows": frames.num_rows,
         "recordings": len(pc.unique(frames.column("recording_id"))),
         "bad_joints": check_visible_joints_finite(frames).metadata["bad_joints"],
@@ -173,6 +178,8 @@ def frame_stats(frames: pa.Table, source: str) -> dict:
         "max_z_m": front["max_z_m"],
         "left_visible": int(f.left_visible.sum()),
         "right_visible": int(f.right_visible.sum()),
+        "left_visible_per_joint": f.left_visible.sum(0).astype(int).tolist(),
+        "right_visible_per_joint": f.right_visible.sum(0).astype(int).tolist(),
         "frames_with_a_hand": int((f.left_visible.any(1) | f.right_visible.any(1)).sum()),
         "right_wrist_sum": [float(x) for x in wrist.astype(np.float64).sum(0)],
         "right_wrist_n": len(wrist),
@@ -180,8 +187,9 @@ def frame_stats(frames: pa.Table, source: str) -> dict:
     }
 
 
-def combine_frame_stats(parts: list[dict]) -> dict:
-    """The statistics of several parts' rows together (of one source: one bone limit)."""
+def combine_frame_stats(parts: list[dict], source: str | None = None) -> dict:
+    """The statistics of several parts' rows together (of one source: one bone limit; `source`
+    gives the limit where there are no parts)."""
     zmins = [p["min_z_m"] for p in parts if p["min_z_m"] is not None]
     zmaxs = [p["max_z_m"] for p in parts if p["max_z_m"] is not None]
     worst = None
@@ -191,7 +199,9 @@ def combine_frame_stats(parts: list[dict]) -> dict:
         ):
             worst = p["bones"]
     limits = [p["bones"]["limit"] for p in parts]
+    limit = limits[0] if limits else BONE_CV_LIMIT.get(source or "", DEFAULT_BONE_CV_LIMIT)
     return {
+        "format": FRAME_STATS_FORMAT,
         "rows": sum(p["rows"] for p in parts),
         "recordings": sum(p["recordings"] for p in parts),
         "bad_joints": sum(p["bad_joints"] for p in parts),
@@ -200,15 +210,16 @@ def combine_frame_stats(parts: list[dict]) -> dict:
         "max_z_m": max(zmaxs) if zmaxs else None,
         "left_visible": sum(p["left_visible"] for p in parts),
         "right_visible": sum(p["right_visible"] for p in parts),
+        "left_visible_per_joint": [
+            sum(p["left_visible_per_joint"][j] for p in parts) for j in range(NUM_JOINTS)
+        ],
+        "right_visible_per_joint": [
+            sum(p["right_visible_per_joint"][j] for p in parts) for j in range(NUM_JOINTS)
+        ],
         "frames_with_a_hand": sum(p["frames_with_a_hand"] for p in parts),
         "right_wrist_sum": [float(sum(p["right_wrist_sum"][i] for p in parts)) for i in range(3)],
         "right_wrist_n": sum(p["right_wrist_n"] for p in parts),
-        "bones": worst
-        or {
-            "worst_cv": 0.0,
-            "limit": limits[0] if limits else DEFAULT_BONE_CV_LIMIT,
-            "worst_recording": None,
-        },
+        "bones": worst or {"worst_cv": 0.0, "limit": limit, "worst_recording": None},
     }
 
 

@@ -220,21 +220,24 @@ class PartitionWriter:
         for k in np.unique(row_shard):
             self._write_part(self.tmp / shard_name(int(k)), table.filter(pa.array(row_shard == k)))
 
-    def add_file(self, path: Path) -> str:
+    def add_file(self, path: Path, *, checked_rows: int | None = None) -> str:
         """Take a finished Parquet file of this table's schema as the next part, as a hard link
-        (a copy across file systems): no decode, no re-encode. Returns the part's file name."""
+        (a copy across file systems): no decode, no re-encode. Returns the part's file name.
+        `checked_rows`: the caller has read the file's footer (schema and row count) already."""
         if self.routed:
             raise ValueError(f"{path}: a whole-source writer of {self.schema_name} routes rows; write them")
-        meta = pq.read_metadata(path)
-        if not meta.schema.to_arrow_schema().equals(self.schema, check_metadata=False):
-            raise ValueError(f"{path}: schema differs from the table's")
+        if checked_rows is None:
+            meta = pq.read_metadata(path)
+            if not meta.schema.to_arrow_schema().equals(self.schema, check_metadata=False):
+                raise ValueError(f"{path}: schema differs from the table's")
+            checked_rows = meta.num_rows
         dest = self.tmp / f"part-{self.parts:05d}.parquet"
         try:
             os.link(path, dest)
         except OSError:
             shutil.copy2(path, dest)
         self.parts += 1
-        self.rows += meta.num_rows
+        self.rows += checked_rows
         return dest.name
 
     def commit(self) -> int:

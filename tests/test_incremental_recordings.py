@@ -265,7 +265,7 @@ def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
 
     monkeypatch.setattr(warehouse, "read_parquet", read_parquet)
     res = ingest.ingest_source(data_dir, "egodex", _roots(root))
-    meta, checks = ingestion._frames_checks(data_dir, ["egodex-000"])
+    meta, checks, _ = ingestion._frames_checks(data_dir, ["egodex-000"])
     monkeypatch.setattr(warehouse, "read_parquet", real_read)
     assert (res.recordings, res.reused) == (6, 5) and decoded == []
     after = _part_inodes(data_dir)

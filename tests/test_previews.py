@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from dagster import AssetKey, materialize
 
-from openego_assets import warehouse
+from openego_assets import quality, warehouse
 from openego_assets.render import overlay
 from orchestration.assets.ingestion import INGESTION_ASSETS
 from orchestration.assets.previews import preview_metadata
@@ -80,7 +80,7 @@ def test_a_preview_that_cannot_be_drawn_is_a_warning_and_a_reason_not_a_failure(
 
     build_viewer_warehouse(tmp_path)
     recs = warehouse.read_table(tmp_path, "recordings", ["hocap"])
-    frames = warehouse.read_table(tmp_path, "hand_frames", ["hocap"])
+    frames = quality.frame_stats(warehouse.read_table(tmp_path, "hand_frames", ["hocap"]), "hocap")
     for f in warehouse.table_files(tmp_path, "hand_frames", "hocap"):
         f.write_bytes(b"not parquet")  # what the preview reads after publish is broken
     log = _Log()

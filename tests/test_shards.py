@@ -269,7 +269,7 @@ def test_the_ingest_assets_frame_checks_agree_with_the_whole_reading_no_frames_o
         return t
 
     monkeypatch.setattr(warehouse, "read_table", one_shard)
-    meta, checks = ingestion._frames_checks(data_dir, keys)
+    meta, checks, _ = ingestion._frames_checks(data_dir, keys)
     monkeypatch.setattr(warehouse, "read_table", real_read)
     whole = warehouse.read_table(data_dir, "hand_frames", ["egodex"])
     if listing == "parts":

@@ -72,16 +72,22 @@ def _bar_png(labels: list[str], series: dict[str, list[float]], title: str, xlab
 
 def visibility_chart(frames: pa.Table, source: str) -> bytes:
     """Fraction of frames in which each joint is visible, per hand."""
-    n = frames.num_rows
-    series = {  # the masks only: decoding the joints of a whole source would cost far more
-        h: (
-            fixed_to_numpy(frames[f"{h}_visible"], (NUM_JOINTS,), bool).mean(axis=0)
-            if n
-            else np.zeros(NUM_JOINTS)
-        ).tolist()
+    counts = {  # the masks only: decoding the joints of a whole source would cost far more
+        h: fixed_to_numpy(frames[f"{h}_visible"], (NUM_JOINTS,), bool).sum(axis=0).tolist()
+        if frames.num_rows
+        else [0] * NUM_JOINTS
         for h in ("left", "right")
     }
-    return _bar_png(list(JOINT_NAMES), series, f"{source}: joints visible ({n} frames)", "fraction of frames")
+    return visibility_chart_from_counts(counts, frames.num_rows, source)
+
+
+def visibility_chart_from_counts(counts: dict[str, list[int]], frames: int, source: str) -> bytes:
+    """`visibility_chart` from the number of frames in which each joint is visible ({"left": [21
+    counts], "right": [...]}) out of `frames` (the ingest's per-part statistics)."""
+    series = {h: (np.asarray(counts[h], float) / max(frames, 1)).tolist() for h in ("left", "right")}
+    return _bar_png(
+        list(JOINT_NAMES), series, f"{source}: joints visible ({frames} frames)", "fraction of frames"
+    )
 
 
 def quarantine_chart(published: int, reasons: list[str], source: str) -> bytes:

@@ -174,13 +174,16 @@ def _of_source(t: pa.Table, source: str) -> pa.Table:
     return t.filter(pc.starts_with(t.column("recording_id"), f"{source}/")) if t.num_rows else t
 
 
-def _previews(data_dir, results: list[ingest.StageResult], recs: pa.Table, frames: pa.Table, log) -> dict:
+def _previews(
+    data_dir, results: list[ingest.StageResult], recs: pa.Table, stats: dict[str, dict], log
+) -> dict:
     """A few overlay frames and the visibility/quarantine charts per source of the run (keys
-    prefixed by the source when the run covers several)."""
+    prefixed by the source when the run covers several); `stats`: the frame statistics per source."""
     out: dict[str, dict] = {"hand_frames": {}, "quarantine": {}}
     for r in results:
         got = preview_metadata(
-            data_dir, r.source, _of_source(recs, r.source), _of_source(frames, r.source),
+            data_dir, r.source, _of_source(recs, r.source),
+            stats.get(r.source) or quality.combine_frame_stats([], r.source),
             [q.reason for q in r.quarantined], log,
         )  # fmt: skip
         for asset_name, meta in got.items():
@@ -188,9 +191,6 @@ def _previews(data_dir, results: list[ingest.StageResult], recs: pa.Table, frame
                 {(f"{r.source}_{k}" if len(results) > 1 else k): v for k, v in meta.items()}
             )
     return out
-
-
-_MASK_COLUMNS = ["recording_id", "left_visible", "right_visible"]
 
 
 def _refresh_catalog(data_dir, *, changed: bool) -> None:
@@ -220,18 +220,27 @@ def _shard_frame_stats(data_dir, source: str, shard: int) -> dict:
     wrote them), else (a warehouse written before parts kept them) from its rows read back."""
     manifest = warehouse.read_manifest(data_dir, source, shard) or {}
     parts = manifest.get("hand_frames_parts")
-    if parts is not None and all("stats" in p for p in parts):
+    if parts is not None and all(
+        p.get("stats", {}).get("format") == quality.FRAME_STATS_FORMAT for p in parts
+    ):
         return quality.combine_frame_stats([p["stats"] for p in parts])
     return quality.frame_stats(warehouse.read_table(data_dir, "hand_frames", [source], shard=shard), source)
 
 
-def _frames_checks(data_dir, keys: list[str]) -> tuple[dict, dict[str, quality.CheckOutcome]]:
+def _frames_checks(
+    data_dir, keys: list[str]
+) -> tuple[dict, dict[str, quality.CheckOutcome], dict[str, dict]]:
     """The hand-frame checks and metadata over the shards `keys`, combined as over all of them
-    (from the statistics each shard's manifest keeps per part: no frames are read back)."""
+    (from the statistics each shard's manifest keeps per part: no frames are read back), and the
+    statistics per source (the previews' visibility chart)."""
     per_shard = [
         (parse_partition_key(k)[0], _shard_frame_stats(data_dir, *parse_partition_key(k))) for k in keys
     ]
     st = quality.combine_frame_stats([s for _, s in per_shard])
+    by_source = {
+        src: quality.combine_frame_stats([s for x, s in per_shard if x == src], src)
+        for src in dict.fromkeys(x for x, _ in per_shard)
+    }
     bones = [quality.bone_outcome(s) for _, s in per_shard if s["rows"]]  # each with its source's limit
     rows, bad, behind = st["rows"], st["bad_joints"], st["behind_camera"]
     joints = max(rows * NUM_JOINTS, 1)
@@ -267,7 +276,7 @@ def _frames_checks(data_dir, keys: list[str]) -> tuple[dict, dict[str, quality.C
         if worst is not None
         else quality.CheckOutcome(True, "no frames", {"worst_cv": 0.0}),
     }
-    return meta, checks
+    return meta, checks, by_source
 
 
 @multi_asset(
@@ -316,10 +325,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     cfg = openego.platform_config()
     run = _ingest_shards(context, openego)
     recs = _read_shards(cfg.data_dir, "recordings", run.read)
-    # The masks only for the previews' visibility chart; the checks and metadata below read the
-    # joints shard by shard, so a run's memory is one shard's frames, not the run's.
-    masks = _read_shards(cfg.data_dir, "hand_frames", run.read, columns=_MASK_COLUMNS)
-    frames_meta, frame_checks = _frames_checks(cfg.data_dir, run.read)
+    frames_meta, frame_checks, frame_stats = _frames_checks(cfg.data_dir, run.read)
     prims = _read_shards(cfg.data_dir, "primitives", run.read)
     res = ingest.StageResult(",".join(r.source for r in run.results))
     for r in run.results:
@@ -340,7 +346,7 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     limit = openego.quarantine_limit()
     # Previews of what this run published; a run that read nothing draws none (charts cost ~1 s).
     previews = (
-        _previews(cfg.data_dir, run.results, recs, masks, context.log)
+        _previews(cfg.data_dir, run.results, recs, frame_stats, context.log)
         if run.read
         else {"hand_frames": {}, "quarantine": {}}
     )

@@ -29,11 +29,12 @@ def preview_metadata(
     data_dir: str | Path,
     source: str,
     recordings: pa.Table,
-    frames: pa.Table,
+    frame_stats: dict,
     quarantine_reasons: list[str],
     log,
 ) -> dict[str, dict[str, MetadataValue]]:
-    """Metadata to merge per asset: {"hand_frames": {...}, "quarantine": {...}}."""
+    """Metadata to merge per asset: {"hand_frames": {...}, "quarantine": {...}}. `frame_stats`:
+    `quality.frame_stats` of the source's frames in the run (its visibility per joint)."""
     out: dict[str, dict[str, MetadataValue]] = {"hand_frames": {}, "quarantine": {}}
     try:
         shots = previews.overlay_frames(data_dir, source, recordings)
@@ -42,7 +43,8 @@ def preview_metadata(
             for s in shots
         ]
         out["hand_frames"]["overlay_frames"] = MetadataValue.md("\n\n".join(lines) or "_no frames_")
-        png = previews.visibility_chart(frames, source)
+        counts = {h: frame_stats[f"{h}_visible_per_joint"] for h in ("left", "right")}
+        png = previews.visibility_chart_from_counts(counts, frame_stats["rows"], source)
         out["hand_frames"]["visibility_chart"] = MetadataValue.md(_img("image/png", png, "visibility"))
     except PREVIEW_DATA_ERRORS as e:
         log.warning(f"{source}: no frame previews: {type(e).__name__}: {e}")
