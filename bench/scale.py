@@ -349,7 +349,8 @@ def run_ingest(corpus: Path, data_dir: Path, workers: int, log: Path, timeout_s:
 def shard_outcome(data_dir: Path, after: float) -> dict:
     """What the runs since `after` (epoch s) did: the shards read and skipped (the `shards_read`,
     `skipped` and `unchanged_not_run` metadata of the hand_frames materializations) and the
-    recordings read and reused (raw_recordings' `recordings_read`/`recordings_reused`, once per run)."""
+    recordings read and reused (raw_recordings' `recordings_read`/`recordings_reused`, once per run)
+    and the hand_frames parts of the shards read that were hard-linked whole or written anew."""
     from orchestration.runner import dagster_home, local_instance
 
     os.environ["DAGSTER_HOME"] = str(dagster_home(data_dir))  # local_instance keeps a set one
@@ -376,11 +377,13 @@ def _materializations(instance, asset: str, after: float):
 def _shard_outcome(instance, after: float) -> dict:
     read: set[str] = set()
     skipped: set[str] = set()
+    parts: dict[str, dict[str, int]] = {}  # per run, as for `counts`
     for rec in _materializations(instance, "hand_frames", after):
         md = rec.asset_materialization.metadata if rec.asset_materialization else {}
         for key, into in (("shards_read", read), ("skipped", skipped), ("unchanged_not_run", skipped)):
             if key in md:
                 into.update(md[key].value)
+        parts[rec.run_id] = {k: int(md[k].value) if k in md else 0 for k in ("parts_linked", "parts_written")}
     counts: dict[str, dict[str, int]] = {}  # per run: a range run repeats its metadata per partition
     for rec in _materializations(instance, "raw_recordings", after):
         md = rec.asset_materialization.metadata if rec.asset_materialization else {}
@@ -392,6 +395,8 @@ def _shard_outcome(instance, after: float) -> dict:
         "skipped": sorted(skipped - read),
         "recordings_read": sum(c["recordings_read"] for c in counts.values()),
         "recordings_reused": sum(c["recordings_reused"] for c in counts.values()),
+        "parts_linked": sum(c["parts_linked"] for c in parts.values()),
+        "parts_written": sum(c["parts_written"] for c in parts.values()),
     }
 
 
@@ -531,6 +536,9 @@ def run(args: argparse.Namespace) -> dict:
                     # Of those: read through the reader, and copied from the shard's published rows.
                     "recordings_read": outcome["recordings_read"],
                     "recordings_reused": outcome["recordings_reused"],
+                    # hand_frames parts of the shards read: hard-linked unchanged, and written.
+                    "parts_linked": outcome["parts_linked"],
+                    "parts_written": outcome["parts_written"],
                 }
         finally:
             write_episodes(corpus, sorted(touched), args.episode_frames, args.seed, args.skeleton, 1)
@@ -584,7 +592,12 @@ def markdown(r: dict) -> str:
         lines.append(
             f"| re-ingest, {what} | {m['wall_s']:.1f} s = {m['fraction_of_full']:.0%} of full (target <= 5%); "
             f"{m['shards_read']} shards re-read, {m['shards_skipped']} skipped; "
-            f"{m['recordings_read']} recordings read, {m['recordings_reused']} reused |"
+            f"{m['recordings_read']} recordings read, {m['recordings_reused']} reused"
+            + (
+                f"; hand_frames parts {m['parts_written']} written, {m['parts_linked']} hard-linked |"
+                if "parts_linked" in m
+                else " |"
+            )
         )
     for name, d in r["duckdb"].items():
         lines.append(

@@ -118,6 +118,9 @@ class StageResult:
     # Of `recordings`: those of a re-read shard whose files did not change, their published rows
     # copied instead of read (`ingest_shard`); the rest went through the readers.
     reused: int = 0
+    # hand_frames parts of the re-read shards: taken whole (hard-linked, unchanged) and written.
+    parts_linked: int = 0
+    parts_written: int = 0
 
     @property
     def skipped(self) -> list[int]:
@@ -615,6 +618,8 @@ def ingest_shard(
     result.shards[shard] = "read"
     result.recordings += shard_result.recordings
     result.reused += shard_result.reused
+    result.parts_linked += shard_result.parts_linked
+    result.parts_written += shard_result.parts_written
     result.frames += shard_result.frames
     result.primitives += shard_result.primitives
     result.quarantined += shard_result.quarantined
@@ -759,6 +764,7 @@ class _FrameParts:
         self._batch: list[pa.Table] = []
         self._batch_rows = 0
         self._stats: list[dict] = []
+        self.linked = 0  # parts taken whole
 
     def add(self, recording_id: str, rows: pa.Table) -> None:
         if self.ids and starts_part(recording_id):
@@ -802,6 +808,7 @@ class _FrameParts:
             else None
         )
         self.parts.append({**part, "file": file})
+        self.linked += 1
 
     def finish(self) -> list[dict]:
         self.close_part()
@@ -905,6 +912,8 @@ def _read_into(
     if linked:
         raise AssertionError(f"the part taken whole lacks {linked[:3]}")
     parts = frames.finish()
+    result.parts_linked += frames.linked
+    result.parts_written += len(parts) - frames.linked
     recs = recs_rows.table()
     writers["recordings"].write(recs)
     prims_t = prim_rows.table()

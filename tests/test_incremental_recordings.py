@@ -268,6 +268,7 @@ def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
     meta, checks, _ = ingestion._frames_checks(data_dir, ["egodex-000"])
     monkeypatch.setattr(warehouse, "read_parquet", real_read)
     assert (res.recordings, res.reused) == (6, 5) and decoded == []
+    assert (res.parts_linked, res.parts_written) == (5, 1)
     after = _part_inodes(data_dir)
     assert after.keys() == before.keys()
     changed = ("egodex/part1/basic_pick_place/2",)
@@ -295,4 +296,5 @@ def test_a_part_listing_that_does_not_match_the_files_is_not_trusted(tmp_path, e
     _touch_hdf5(root, "part1/basic_pick_place/2")
     res = ingest.ingest_source(data_dir, "egodex", _roots(root))
     assert (res.recordings, res.reused) == (6, 4)  # the changed one and the one without its frames
+    assert (res.parts_linked, res.parts_written) == (0, 6)  # nothing of an untrusted listing linked
     _assert_same_as_a_forced_full_read(data_dir, root, tmp_path)

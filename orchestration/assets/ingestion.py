@@ -331,6 +331,8 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
     for r in run.results:
         res.recordings += r.recordings
         res.reused += r.reused
+        res.parts_linked += r.parts_linked
+        res.parts_written += r.parts_written
         res.quarantined += r.quarantined
         for name, n in r.readers.items():
             res.readers[name] = res.readers.get(name, 0) + n
@@ -375,6 +377,9 @@ def ingest_source(context: AssetExecutionContext, openego: OpenEgoResource):
         metadata={
             **shard_meta,
             **frames_meta,
+            # Parts of the shards read: unchanged ones hard-linked whole, the others written anew.
+            "parts_linked": res.parts_linked,
+            "parts_written": res.parts_written,
             **previews["hand_frames"],
         },
         check_results=[
