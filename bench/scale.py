@@ -405,7 +405,8 @@ def tree_bytes(path: Path, suffix: str = "") -> int:
 
 
 def duckdb_times(data_dir: Path, rid: str, task: str) -> dict:
-    """Median seconds of 5 runs of three catalog queries, and their answers."""
+    """Median seconds of 5 runs of three catalog queries on one connection, the first run's, and
+    their answers."""
     con = warehouse.connect(data_dir, read_only=True)
     queries = {
         "one_recording_joints": (
@@ -432,7 +433,8 @@ def duckdb_times(data_dir: Path, rid: str, task: str) -> dict:
                 rows = con.execute(sql, params).fetchall()
                 times.append(time.perf_counter() - t0)
             answer = len(rows) if name == "one_recording_joints" else [float(x) for x in rows[0]]
-            out[name] = {"median_s": statistics.median(times), "answer": answer}
+            # The first run reads the files' footers; later ones of the connection find them cached.
+            out[name] = {"median_s": statistics.median(times), "first_s": times[0], "answer": answer}
     finally:
         con.close()
     return out
@@ -601,7 +603,8 @@ def markdown(r: dict) -> str:
         )
     for name, d in r["duckdb"].items():
         lines.append(
-            f"| DuckDB {name.replace('_', ' ')} (median of {DUCKDB_REPEATS}) | {d['median_s'] * 1000:.1f} ms |"
+            f"| DuckDB {name.replace('_', ' ')} (median of {DUCKDB_REPEATS}; first) | "
+            f"{d['median_s'] * 1000:.1f} ms; {d.get('first_s', d['median_s']) * 1000:.1f} ms |"
         )
     e = r["extrapolation"]
     lines.append(

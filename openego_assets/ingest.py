@@ -25,6 +25,7 @@ import logging
 import os
 import re
 import shutil
+import stat
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -325,7 +326,7 @@ def _list_files(path: Path, recursive: bool, out: dict[str, dict], keys: list[st
         out.setdefault(key, {"path": key, "missing": True})
         keys.append(key)
         return
-    if not path.is_dir():
+    if not stat.S_ISDIR(st.st_mode):  # (the stat above follows links as is_dir() would)
         key = _printable(str(path))
         if key not in out:
             out[key] = _file_entry(path, st)
@@ -355,6 +356,12 @@ def _list_files(path: Path, recursive: bool, out: dict[str, dict], keys: list[st
                 keys.append(key)
 
 
+def _is_below(path: Path, folder: Path) -> bool:
+    """`folder in path.parents`, by their normalized strings: `parents` builds a Path per level."""
+    above = str(folder)
+    return str(path).startswith(above if above.endswith("/") else above + "/")
+
+
 def shard_manifest(source: str, shard: int, refs: list[Found], roots: list[SourceRoot]) -> dict:
     """The native files a shard's recordings are read from (path, size, mtime_ns, blake2b of
     small ones) and the roots with their reader options; `digest` hashes all of it. (The split
@@ -381,7 +388,7 @@ def shard_manifest(source: str, shard: int, refs: list[Found], roots: list[Sourc
         _list_files(own, True, files, keys)
         for p in ref.files.values():
             p = Path(p)
-            _list_files(p, p not in own.parents, files, keys)
+            _list_files(p, not _is_below(own, p), files, keys)
         rid = _printable(ref.recording_id)
         entries = [files[k] for k in sorted(set(keys))]
         body_r = json.dumps([rid, name, entries], sort_keys=True)

@@ -737,6 +737,10 @@ def connect(data_dir: str | Path, read_only: bool = True) -> duckdb.DuckDBPyConn
     if not path.exists():
         refresh_catalog(data_dir)
     con = duckdb.connect(str(path), read_only=read_only)
+    # Footers read once per connection: hand_frames is thousands of part files (ingest parts), and a
+    # query filtered on a recording otherwise reads every footer again. Files are never rewritten
+    # in place (a publish writes new names), and DuckDB checks each file's mtime besides.
+    con.execute("SET parquet_metadata_cache = true")
     if storage.warehouse_location(data_dir) is not None:
         storage.duckdb_s3_setup(con)
     return con

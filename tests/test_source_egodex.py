@@ -615,3 +615,25 @@ def test_all_zero_confidence_on_both_hands(sample, tmp_path):
         assert np.isnan(got.frames.confidence(hand)).all()
         np.testing.assert_array_equal(got.frames.visible(hand), np.isfinite(got.frames.joints(hand)).all(-1))
         assert got.frames.visible(hand).any()
+
+
+def test_discovery_pairs_each_episode_with_its_video_and_annotation_by_name(tmp_path):
+    """Discovery lists folders instead of testing each candidate file: a video or annotation is
+    found exactly when its file exists (a link to nothing is no video), dotted names keep Path's
+    suffix rules, and episodes at the root work."""
+    for rel in [
+        "a.hdf5", "a.mp4", "x/0.hdf5", "x/0.mp4", "x/1.hdf5", "x/a.b.hdf5", "x/notes.txt",
+        "annotations/a.json", "annotations/x/0.json", "annotations/x/a.json", "annotations/x/1.txt",
+    ]:  # fmt: skip
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("")
+    (tmp_path / "x" / "1.mp4").symlink_to(tmp_path / "nowhere.mp4")
+    found = {r.native_id: r.files for r in get_reader("egodex").discover(tmp_path)}
+    x, ann = tmp_path / "x", tmp_path / "annotations"
+    assert found == {
+        "a": {"hdf5": tmp_path / "a.hdf5", "mp4": tmp_path / "a.mp4", "annotation": ann / "a.json"},
+        "x/0": {"hdf5": x / "0.hdf5", "mp4": x / "0.mp4", "annotation": ann / "x" / "0.json"},
+        "x/1": {"hdf5": x / "1.hdf5"},
+        # Path("x/a.b").with_suffix(".json"): the annotation of a dotted name drops its last suffix.
+        "x/a.b": {"hdf5": x / "a.b.hdf5", "annotation": ann / "x" / "a.json"},
+    }

@@ -166,6 +166,19 @@ def split_list_attr(value: Any) -> list[str]:
     return [s.strip() for s in str(value).split(",") if s.strip()]
 
 
+def _existing_entries(folder: Path) -> dict[str, bool]:
+    """Per name in `folder`, whether it exists as `Path.exists()` says (a link: if its target
+    does); a missing or unreadable folder lists nothing."""
+    got: dict[str, bool] = {}
+    try:
+        with os.scandir(folder) as it:
+            for e in it:
+                got[e.name] = not e.is_symlink() or os.path.exists(e.path)
+    except OSError:
+        pass
+    return got
+
+
 @hardened
 class EgoDexReader:
     """EgoDex episodes -> camera-frame MANO-21 hands, the episode description as a primitive.
@@ -216,24 +229,33 @@ class EgoDexReader:
     # --- discovery -------------------------------------------------------------------------
 
     def discover(self, root: Path) -> Iterator[RecordingRef]:
+        # By folder listings, not a stat per candidate file (~2 a episode; 338k episodes).
         root = Path(root)
         for dirpath, dirnames, filenames in os.walk(root):
             dirnames.sort()
-            if Path(dirpath) == root and ANNOTATIONS_DIR in dirnames:
+            folder = Path(dirpath)
+            if folder == root and ANNOTATIONS_DIR in dirnames:
                 dirnames.remove(ANNOTATIONS_DIR)
+            if not any(fn.endswith(".hdf5") for fn in filenames):
+                continue
+            listed = _existing_entries(folder)
+            rel_dir = folder.relative_to(root)
+            annotations = root / ANNOTATIONS_DIR / rel_dir
+            annotated = _existing_entries(annotations) if self.read_annotations else {}
+            prefix = "" if rel_dir == Path(".") else f"{rel_dir.as_posix()}/"
             for fn in sorted(filenames):
                 if not fn.endswith(".hdf5"):
                     continue
-                h5 = Path(dirpath) / fn
-                rel = h5.relative_to(root).with_suffix("")
+                # Names by string, as Path.with_suffix would make them (a Path per name costs).
+                stem = fn[: -len(".hdf5")] if len(fn) > len(".hdf5") else fn
+                h5 = folder / fn
                 files = {"hdf5": h5}
-                mp4 = h5.with_suffix(".mp4")
-                if mp4.exists():
-                    files["mp4"] = mp4
-                ann = root / ANNOTATIONS_DIR / rel.with_suffix(".json")
-                if self.read_annotations and ann.exists():
-                    files["annotation"] = ann
-                yield RecordingRef(SOURCE, rel.as_posix(), h5, files)
+                if listed.get(f"{stem}.mp4"):
+                    files["mp4"] = folder / f"{stem}.mp4"
+                ann_name = Path(stem).with_suffix(".json").name if "." in stem else f"{stem}.json"
+                if annotated.get(ann_name):
+                    files["annotation"] = annotations / ann_name
+                yield RecordingRef(SOURCE, prefix + stem, h5, files)
 
     # --- reading ---------------------------------------------------------------------------
 
