@@ -9,6 +9,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from openego_assets import warehouse
+from openego_assets.recording import HandFrames
 from openego_assets.transforms.geometry import finite_xyz
 from openego_assets.transforms.skeleton import bone_length_cv
 from schemas.joints import NUM_JOINTS
@@ -35,24 +36,38 @@ class CheckOutcome:
 
 
 def check_visible_joints_finite(frames: pa.Table) -> CheckOutcome:
-    bad = 0
-    f = warehouse.hand_frames_from_arrow(frames)
-    for hand in ("left", "right"):
-        j, v = f.joints(hand), f.visible(hand)
-        bad += int((v & ~finite_xyz(j)).sum())
-    return CheckOutcome(bad == 0, f"{bad} visible joints are not finite", {"bad_joints": bad})
+    return finite_outcome(_bad_joints(warehouse.hand_frames_from_arrow(frames)))
 
 
 def check_visible_in_front(frames: pa.Table) -> CheckOutcome:
-    f = warehouse.hand_frames_from_arrow(frames)
+    return in_front_outcome(_depth_range(warehouse.hand_frames_from_arrow(frames)))
+
+
+def _bad_joints(f: HandFrames) -> int:
+    return sum(int((f.visible(h) & ~finite_xyz(f.joints(h))).sum()) for h in ("left", "right"))
+
+
+def _depth_range(f: HandFrames) -> dict:
     zs = [f.joints(h)[..., 2][f.visible(h)] for h in ("left", "right")]
     z = np.concatenate(zs) if zs else np.zeros(0)
-    behind = int((z <= 0).sum())
-    meta = {
-        "behind_camera": behind,
+    return {
+        "behind_camera": int((z <= 0).sum()),
         "min_z_m": float(z.min()) if z.size else None,
         "max_z_m": float(z.max()) if z.size else None,
     }
+
+
+def finite_outcome(bad_joints: int) -> CheckOutcome:
+    """`check_visible_joints_finite`'s outcome from its count (of rows, or their statistics)."""
+    return CheckOutcome(
+        bad_joints == 0, f"{bad_joints} visible joints are not finite", {"bad_joints": bad_joints}
+    )
+
+
+def in_front_outcome(depth: dict) -> CheckOutcome:
+    """`check_visible_in_front`'s outcome from `behind_camera`, `min_z_m` and `max_z_m`."""
+    meta = {k: depth[k] for k in ("behind_camera", "min_z_m", "max_z_m")}
+    behind = meta["behind_camera"]
     return CheckOutcome(behind == 0, f"{behind} visible joints have z <= 0", meta)
 
 
@@ -76,21 +91,26 @@ def _rows_by_recording(ids: pa.ChunkedArray) -> list[tuple[str | None, np.ndarra
 
 def check_bone_lengths_stable(frames: pa.Table, source: str) -> CheckOutcome:
     """Per recording and hand, the largest coefficient of variation of a bone length."""
+    return bone_outcome(
+        {
+            "bones": _worst_bone(
+                warehouse.hand_frames_from_arrow(frames), frames.column("recording_id"), source
+            )
+        }
+    )
+
+
+def _worst_bone(f: HandFrames, ids: pa.ChunkedArray, source: str) -> dict:
+    # Decoded once and grouped in numpy: Arrow's filter/take on nested fixed-size lists is not
+    # trusted (pyarrow 26 returns garbage for sliced inputs).
     limit = BONE_CV_LIMIT.get(source, DEFAULT_BONE_CV_LIMIT)
     worst, worst_id = 0.0, None
-    # Decode once and group in numpy: Arrow's filter/take on nested fixed-size lists is not trusted
-    # (pyarrow 26 returns garbage for sliced inputs).
-    f = warehouse.hand_frames_from_arrow(frames)
-    for rid, sel in _rows_by_recording(frames.column("recording_id")):
+    for rid, sel in _rows_by_recording(ids):
         for hand in ("left", "right"):
             cv = bone_length_cv(f.joints(hand)[sel], f.visible(hand)[sel])
             if cv > worst:
                 worst, worst_id = cv, f"{rid} ({hand})"
-    return CheckOutcome(
-        worst <= limit,
-        f"worst bone-length variation {worst:.4f} (limit {limit}) in {worst_id}",
-        {"worst_cv": worst, "limit": limit, "worst_recording": worst_id},
-    )
+    return {"worst_cv": worst, "limit": limit, "worst_recording": worst_id}
 
 
 def check_primitives_inside(primitives: pa.Table, recordings: pa.Table) -> CheckOutcome:
@@ -164,18 +184,14 @@ def frame_stats(frames: pa.Table, source: str) -> dict:
     """The hand-frame checks' statistics of some rows (whole recordings) of one source, as JSON."""
     if not frames.num_rows:
         return combine_frame_stats([], source)
-    front = check_visible_in_front(frames).metadata
-    bones = check_bone_lengths_stable(frames, source).metadata
-    f = warehouse.hand_frames_from_arrow(frames)
+    f = warehouse.hand_frames_from_arrow(frames)  # once, for every statistic
     wrist = f.right_joints[:, 0][f.right_visible[:, 0]]
     return {
         "format": FRAME_STATS_FORMAT,
         "rows": frames.num_rows,
         "recordings": len(pc.unique(frames.column("recording_id"))),
-        "bad_joints": check_visible_joints_finite(frames).metadata["bad_joints"],
-        "behind_camera": front["behind_camera"],
-        "min_z_m": front["min_z_m"],
-        "max_z_m": front["max_z_m"],
+        "bad_joints": _bad_joints(f),
+        **_depth_range(f),
         "left_visible": int(f.left_visible.sum()),
         "right_visible": int(f.right_visible.sum()),
         "left_visible_per_joint": f.left_visible.sum(0).astype(int).tolist(),
@@ -183,7 +199,7 @@ def frame_stats(frames: pa.Table, source: str) -> dict:
         "frames_with_a_hand": int((f.left_visible.any(1) | f.right_visible.any(1)).sum()),
         "right_wrist_sum": [float(x) for x in wrist.astype(np.float64).sum(0)],
         "right_wrist_n": len(wrist),
-        "bones": bones,
+        "bones": _worst_bone(f, frames.column("recording_id"), source),
     }
 
 

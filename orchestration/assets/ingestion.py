@@ -233,16 +233,15 @@ def _frames_checks(
     """The hand-frame checks and metadata over the shards `keys`, combined as over all of them
     (from the statistics each shard's manifest keeps per part: no frames are read back), and the
     statistics per source (the previews' visibility chart)."""
-    per_shard = [
-        (parse_partition_key(k)[0], _shard_frame_stats(data_dir, *parse_partition_key(k))) for k in keys
-    ]
+    shard_keys = [parse_partition_key(k) for k in keys]
+    per_shard = [(source, _shard_frame_stats(data_dir, source, shard)) for source, shard in shard_keys]
     st = quality.combine_frame_stats([s for _, s in per_shard])
     by_source = {
         src: quality.combine_frame_stats([s for x, s in per_shard if x == src], src)
         for src in dict.fromkeys(x for x, _ in per_shard)
     }
     bones = [quality.bone_outcome(s) for _, s in per_shard if s["rows"]]  # each with its source's limit
-    rows, bad, behind = st["rows"], st["bad_joints"], st["behind_camera"]
+    rows = st["rows"]
     joints = max(rows * NUM_JOINTS, 1)
     wrist_n = st["right_wrist_n"]
     meta = {
@@ -255,23 +254,14 @@ def _frames_checks(
             [round(x / wrist_n, 4) for x in st["right_wrist_sum"]] if wrist_n else []
         ),
         "paths": MetadataValue.json(
-            [str(warehouse.shard_dir(data_dir, "hand_frames", *parse_partition_key(k))) for k in keys[:20]]
+            [str(warehouse.shard_dir(data_dir, "hand_frames", *k)) for k in shard_keys[:20]]
         ),
     }
-    zmin, zmax = st["min_z_m"], st["max_z_m"]
     failing = [o for o in bones if not o.passed]
     worst = max(failing or bones, key=lambda o: o.metadata["worst_cv"], default=None)
     checks = {
-        "finite": quality.CheckOutcome(bad == 0, f"{bad} visible joints are not finite", {"bad_joints": bad}),
-        "in_front": quality.CheckOutcome(
-            behind == 0,
-            f"{behind} visible joints have z <= 0",
-            {
-                "behind_camera": behind,
-                "min_z_m": zmin,
-                "max_z_m": zmax,
-            },
-        ),
+        "finite": quality.finite_outcome(st["bad_joints"]),
+        "in_front": quality.in_front_outcome(st),
         "bones": quality.CheckOutcome(not failing, worst.description, worst.metadata)
         if worst is not None
         else quality.CheckOutcome(True, "no frames", {"worst_cv": 0.0}),
