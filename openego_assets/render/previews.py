@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from openego_assets.arrow_utils import fixed_to_numpy
 from openego_assets.render import clip_data, overlay, sheet
-from schemas.joints import JOINT_NAMES, NUM_JOINTS
+from schemas.joints import JOINT_NAMES
 
 PREVIEW_RECORDINGS = 3  # frames per source and materialization: cheap, whatever the source's size
 THUMB_WIDTH = 320
@@ -70,20 +69,10 @@ def _bar_png(labels: list[str], series: dict[str, list[float]], title: str, xlab
     return buf.getvalue()
 
 
-def visibility_chart(frames: pa.Table, source: str) -> bytes:
-    """Fraction of frames in which each joint is visible, per hand."""
-    counts = {  # the masks only: decoding the joints of a whole source would cost far more
-        h: fixed_to_numpy(frames[f"{h}_visible"], (NUM_JOINTS,), bool).sum(axis=0).tolist()
-        if frames.num_rows
-        else [0] * NUM_JOINTS
-        for h in ("left", "right")
-    }
-    return visibility_chart_from_counts(counts, frames.num_rows, source)
-
-
-def visibility_chart_from_counts(counts: dict[str, list[int]], frames: int, source: str) -> bytes:
-    """`visibility_chart` from the number of frames in which each joint is visible ({"left": [21
-    counts], "right": [...]}) out of `frames` (the ingest's per-part statistics)."""
+def visibility_chart(counts: dict[str, list[int]], frames: int, source: str) -> bytes:
+    """Fraction of frames in which each joint is visible, per hand, from the number of frames in
+    which each is ({"left": [21 counts], "right": [...]}) out of `frames` (the ingest's per-part
+    statistics: no frames are read for it)."""
     series = {h: (np.asarray(counts[h], float) / max(frames, 1)).tolist() for h in ("left", "right")}
     return _bar_png(
         list(JOINT_NAMES), series, f"{source}: joints visible ({frames} frames)", "fraction of frames"

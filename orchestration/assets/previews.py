@@ -44,7 +44,7 @@ def preview_metadata(
         ]
         out["hand_frames"]["overlay_frames"] = MetadataValue.md("\n\n".join(lines) or "_no frames_")
         counts = {h: frame_stats[f"{h}_visible_per_joint"] for h in ("left", "right")}
-        png = previews.visibility_chart_from_counts(counts, frame_stats["rows"], source)
+        png = previews.visibility_chart(counts, frame_stats["rows"], source)
         out["hand_frames"]["visibility_chart"] = MetadataValue.md(_img("image/png", png, "visibility"))
     except PREVIEW_DATA_ERRORS as e:
         log.warning(f"{source}: no frame previews: {type(e).__name__}: {e}")
