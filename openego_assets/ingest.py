@@ -647,10 +647,7 @@ def _reusable(manifest: dict, old: dict) -> set[str]:
 
 def starts_part(recording_id: str) -> bool:
     """Whether a recording begins a new hand_frames part (`PART_RECORDINGS`)."""
-    digest = hashlib.blake2b(
-        recording_id.encode("utf-8", "surrogateescape"), digest_size=8, person=b"openego-part"
-    ).digest()
-    return int.from_bytes(digest, "big") % PART_RECORDINGS == 0
+    return shards.id_hash(recording_id, person=b"openego-part") % PART_RECORDINGS == 0
 
 
 class _PublishedRows:

@@ -42,10 +42,18 @@ def shard_count(source: str) -> int:
     return SHARD_COUNTS.get(source, 1)
 
 
+def id_hash(recording_id: str, person: bytes = b"") -> int:
+    """A stable 64-bit hash of a recording id (blake2b, never Python's salted hash()); `person`
+    makes hashes for another use independent of the shard's."""
+    digest = hashlib.blake2b(
+        recording_id.encode("utf-8", "surrogateescape"), digest_size=8, person=person
+    ).digest()
+    return int.from_bytes(digest, "big")
+
+
 def shard_of(recording_id: str, count: int) -> int:
-    """The shard of a recording: blake2b of its id (never Python's salted hash()), modulo `count`."""
-    digest = hashlib.blake2b(recording_id.encode("utf-8", "surrogateescape"), digest_size=8).digest()
-    return int.from_bytes(digest, "big") % count
+    """The shard of a recording: `id_hash` of its id modulo `count`."""
+    return id_hash(recording_id) % count
 
 
 def recording_shard(recording_id: str) -> int:
