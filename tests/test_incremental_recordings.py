@@ -239,6 +239,18 @@ def _part_inodes(data_dir) -> dict[tuple[str, ...], int]:
     return {tuple(p["recordings"]): (folder / p["file"]).stat().st_ino for p in parts}
 
 
+def _ingested_in_parts_of_one_recording(tmp_path, egodex_sample, monkeypatch):
+    """The EgoDex sample copied and ingested into one shard, a hand_frames part per recording:
+    (native root, data dir)."""
+    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
+    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)
+    root = tmp_path / "root"
+    shutil.copytree(egodex_sample, root)
+    data_dir = tmp_path / "wh"
+    ingest.ingest_source(data_dir, "egodex", _roots(root))
+    return root, data_dir
+
+
 def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
     tmp_path, egodex_sample, monkeypatch
 ):
@@ -246,12 +258,7 @@ def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
     parts (same files: nothing decoded or encoded) and writes one; the checks read no frames."""
     from orchestration.assets import ingestion
 
-    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
-    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)
-    root = tmp_path / "root"
-    shutil.copytree(egodex_sample, root)
-    data_dir = tmp_path / "wh"
-    ingest.ingest_source(data_dir, "egodex", _roots(root))
+    root, data_dir = _ingested_in_parts_of_one_recording(tmp_path, egodex_sample, monkeypatch)
     before = _part_inodes(data_dir)
     assert len(before) == 6 and all(len(k) == 1 for k in before)
     _touch_hdf5(root, "part1/basic_pick_place/2")
@@ -284,12 +291,7 @@ def test_unchanged_parts_are_taken_whole_and_only_the_changed_ones_rewritten(
 def test_a_part_listing_that_does_not_match_the_files_is_not_trusted(tmp_path, egodex_sample, monkeypatch):
     """A shard whose part files are not those its manifest lists (here one removed by hand) is read
     back whole: the recording whose frames are gone is read again, never copied without frames."""
-    monkeypatch.setitem(shards.SHARD_COUNTS, "egodex", 1)
-    monkeypatch.setattr(ingest, "PART_RECORDINGS", 1)
-    root = tmp_path / "root"
-    shutil.copytree(egodex_sample, root)
-    data_dir = tmp_path / "wh"
-    ingest.ingest_source(data_dir, "egodex", _roots(root))
+    root, data_dir = _ingested_in_parts_of_one_recording(tmp_path, egodex_sample, monkeypatch)
     parts = warehouse.read_manifest(data_dir, "egodex", 0)["hand_frames_parts"]
     lost = parts[0]
     (warehouse.shard_dir(data_dir, "hand_frames", "egodex", 0) / lost["file"]).unlink()
